@@ -494,7 +494,8 @@ fn check_units(
     joints: &[[f64; 6]],
     measured: &[Vector3<f64>],
 ) -> Result<(), CalibrationError> {
-    let nominal: Vec<Vector3<f64>> = joints.iter().map(|q| model.fk(params, q).t).collect();
+    let chain = model.prepare(params);
+    let nominal: Vec<Vector3<f64>> = joints.iter().map(|q| chain.fk(q).t).collect();
     let (sn, sm) = (spread(&nominal), spread(measured));
     if sn > 10.0 && sm < 0.01 * sn {
         return Err(CalibrationError::Input(format!(
@@ -551,9 +552,10 @@ fn fit_tool_and_registration(
         ..*problem
     };
     let mut reg = Pose::identity();
-    let (mut one, mut row) = (Vec::new(), Vec::new());
+    let mut row = Vec::new();
     for _ in 0..30 {
-        let pts: Vec<Vector3<f64>> = (0..m).map(|i| identity.predict_pose(&p, i).t).collect();
+        let mut ev = identity.evaluator(&p);
+        let pts: Vec<Vector3<f64>> = (0..m).map(|i| ev.pose(i).t).collect();
         reg = kabsch(&pts, problem.measured);
         let inv = reg.inverse();
         let mut sums = vec![Vector3::zeros(); n_tools.max(1)];
@@ -561,7 +563,7 @@ fn fit_tool_and_registration(
         for i in 0..m {
             let k = tool_of(i);
             let c = tool_cols(k);
-            let pose = identity.row_jacobian(&p, i, false, &mut one, &mut row);
+            let pose = ev.row_jacobian(i, false, &mut row);
             // Columns of the tool translations = the TCP frame's axes B; p = A + B·t.
             let b = Matrix3::from_fn(|r, j| row[r * nt + c[j]]);
             let t = Vector3::new(p[c[0]], p[c[1]], p[c[2]]);
@@ -585,7 +587,8 @@ fn fit_tool_and_registration(
             break;
         }
     }
-    let pts: Vec<Vector3<f64>> = (0..m).map(|i| identity.predict_pose(&p, i).t).collect();
+    let ev = identity.evaluator(&p);
+    let pts: Vec<Vector3<f64>> = (0..m).map(|i| ev.pose(i).t).collect();
     reg = if m > 0 {
         kabsch(&pts, problem.measured)
     } else {
@@ -764,15 +767,17 @@ pub fn calibrate_poses(
         start = p;
         reg
     } else {
-        let pts: Vec<Vector3<f64>> = (0..m).map(|i| problem.predict_pose(&start, i).t).collect();
+        let ev = problem.evaluator(&start);
+        let pts: Vec<Vector3<f64>> = (0..m).map(|i| ev.pose(i).t).collect();
         kabsch(&pts, data.measured)
     };
     problem.pre = registration;
     if let Some(o) = data.orientations {
         // Start the tool orientation at the least-squares rotation C with R_meas ≈ R_pred·C.
         let mut sum = Matrix3::zeros();
+        let ev = problem.evaluator(&start);
         for (i, r) in o.iter().enumerate() {
-            sum += problem.predict_pose(&start, i).r.transpose() * r;
+            sum += ev.pose(i).r.transpose() * r;
         }
         let c = nearest_rotation(&sum);
         let idx: Vec<usize> = Model::TOOL_ORIENTATION_PARAMS
@@ -1149,7 +1154,8 @@ fn refine_registration(
             pre: Pose::identity(),
             ..*problem
         };
-        let pts: Vec<Vector3<f64>> = (0..m).map(|i| chain.predict_pose(&x, i).t).collect();
+        let ev = chain.evaluator(&x);
+        let pts: Vec<Vector3<f64>> = (0..m).map(|i| ev.pose(i).t).collect();
         let new_reg = kabsch(&pts, problem.measured);
         // The refit is kept only when it lowers the weighted cost (Kabsch fits positions
         // unweighted; with weights or orientation rows it may not).
@@ -1222,7 +1228,8 @@ pub fn find_outliers(pos: &[Vector3<f64>], rot: Option<&[Vector3<f64>]>, k: f64)
 /// (nominal model), degrees.
 fn orientation_spread_deg(problem: &PoseProblem<'_>, params: &[f64]) -> f64 {
     let m = problem.joints.len();
-    let rots: Vec<Matrix3<f64>> = (0..m).map(|i| problem.predict_pose(params, i).r).collect();
+    let ev = problem.evaluator(params);
+    let rots: Vec<Matrix3<f64>> = (0..m).map(|i| ev.pose(i).r).collect();
     let mean = nearest_rotation(&rots.iter().sum::<Matrix3<f64>>());
     rots.iter()
         .map(|r| {

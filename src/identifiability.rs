@@ -290,11 +290,13 @@ pub fn analyse_pose_keeping(
     // R of the unscaled Jacobian: R(J·S) = R(J)·S, so the scales can be applied afterwards.
     let mut reducer = crate::identification::RowReducer::new(nc);
     let mut max_norm = vec![0.0f64; nc];
-    let (mut one, mut row) = (Vec::new(), Vec::new());
+    let mut ev = problem.evaluator(params);
+    let mut row = Vec::new();
     let mut line = vec![0.0; nc];
+    let mut sq = vec![0.0; nc];
     for i in 0..m {
-        problem.row_jacobian(params, i, orient, &mut one, &mut row);
-        let mut sq = vec![0.0; nc];
+        ev.row_jacobian(i, orient, &mut row);
+        sq.fill(0.0);
         for r in 0..rpp {
             let w = if r < 3 { 1.0 } else { rot_weight };
             for (c, &p) in candidates.iter().enumerate() {

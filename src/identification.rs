@@ -18,7 +18,7 @@
 //! after the model's).
 
 use crate::kinematics::rotation_error;
-use crate::kinematics::{Model, Pose};
+use crate::kinematics::{JacobianScratch, Model, Pose, PreparedChain};
 use crate::stats::ErrorStats;
 use nalgebra::{DMatrix, DVector, Matrix3, Vector3};
 use serde::Serialize;
@@ -256,15 +256,43 @@ impl PoseProblem<'_> {
         self.pre.compose(&self.model.fk(p, &self.joints[i]))
     }
 
+    /// The rows' chains with `params` fixed ([`RowEvaluator`]), for passes over every row.
+    pub fn evaluator(&self, params: &[f64]) -> RowEvaluator<'_> {
+        let n_tools = 1 + self.tools.map(|t| t.extra.len()).unwrap_or(0);
+        let mut buf = Vec::new();
+        let chains = (0..n_tools)
+            .map(|k| {
+                let p = match self.tools {
+                    Some(t) if k > 0 => {
+                        buf.clear();
+                        buf.extend_from_slice(&params[..self.model.n_params()]);
+                        let e = t.extra[k - 1];
+                        for c in 0..3 {
+                            buf[t.tcp[c]] = params[e[c]];
+                        }
+                        &buf[..]
+                    }
+                    _ => &params[..self.model.n_params()],
+                };
+                self.model.prepare(p)
+            })
+            .collect();
+        RowEvaluator {
+            problem: *self,
+            chains,
+            scratch: JacobianScratch::default(),
+            one: Vec::new(),
+        }
+    }
+
     /// Position residuals (mm) and, with orientation data, orientation errors (rad).
     pub fn residuals(&self, params: &[f64]) -> (Vec<Vector3<f64>>, Option<Vec<Vector3<f64>>>) {
         let m = self.joints.len();
         let mut pos = Vec::with_capacity(m);
         let mut rot = self.orientation.map(|_| Vec::with_capacity(m));
-        let mut buf = Vec::new();
+        let ev = self.evaluator(params);
         for i in 0..m {
-            let p = self.row_params(params, i, &mut buf);
-            let pose = self.pre.compose(&self.model.fk(p, &self.joints[i]));
+            let pose = ev.pose(i);
             pos.push(self.measured[i] - pose.t);
             if let (Some(o), Some(r)) = (&self.orientation, rot.as_mut()) {
                 r.push(rotation_error(&o.measured[i], &pose.r));
@@ -311,7 +339,8 @@ impl PoseProblem<'_> {
 
     /// Jacobian of the predicted measurement of row `i` w.r.t. every parameter of the extended
     /// vector (rows: position x, y, z, then angular velocity x, y, z when `orientation`), in the
-    /// device frame, unweighted; `out` is `rows × n_total`, row-major. Returns the pose.
+    /// device frame, unweighted; `out` is `rows × n_total`, row-major. Returns the pose. For a
+    /// pass over many rows, [`PoseProblem::evaluator`] prepares the chains once.
     pub fn row_jacobian(
         &self,
         params: &[f64],
@@ -320,17 +349,62 @@ impl PoseProblem<'_> {
         one: &mut Vec<f64>,
         out: &mut Vec<f64>,
     ) -> Pose {
-        let n = self.model.n_params();
-        let nt = self.n_total();
+        let mut ev = self.evaluator(params);
+        std::mem::swap(&mut ev.one, one);
+        let pose = ev.row_jacobian(i, orientation, out);
+        std::mem::swap(&mut ev.one, one);
+        pose
+    }
+}
+
+/// A [`PoseProblem`] with its parameters fixed: every reflector's chain prepared once
+/// ([`Model::prepare`], bit-identical to [`Model::fk`] / [`Model::jacobian`]), for the passes
+/// over every row that each Levenberg-Marquardt iteration makes.
+#[derive(Debug, Clone)]
+pub struct RowEvaluator<'a> {
+    problem: PoseProblem<'a>,
+    chains: Vec<PreparedChain>,
+    scratch: JacobianScratch,
+    one: Vec<f64>,
+}
+
+impl RowEvaluator<'_> {
+    fn chain(&self, i: usize) -> &PreparedChain {
+        match self.problem.tools {
+            Some(t) => &self.chains[t.tool_of_row[i]],
+            None => &self.chains[0],
+        }
+    }
+
+    /// Predicted measured pose of row `i` in the device frame ([`PoseProblem::predict_pose`]).
+    pub fn pose(&self, i: usize) -> Pose {
+        self.problem
+            .pre
+            .compose(&self.chain(i).fk(&self.problem.joints[i]))
+    }
+
+    /// [`PoseProblem::row_jacobian`] of row `i`.
+    pub fn row_jacobian(&mut self, i: usize, orientation: bool, out: &mut Vec<f64>) -> Pose {
+        let problem = self.problem;
+        let n = problem.model.n_params();
+        let nt = problem.n_total();
         let rows = if orientation { 6 } else { 3 };
-        let mut buf = Vec::new();
-        let p = self.row_params(params, i, &mut buf);
-        let tcp = self.model.jacobian(p, &self.joints[i], orientation, one);
+        let chain = match problem.tools {
+            Some(t) => &self.chains[t.tool_of_row[i]],
+            None => &self.chains[0],
+        };
+        let tcp = chain.jacobian(
+            &problem.joints[i],
+            orientation,
+            &mut self.one,
+            &mut self.scratch,
+        );
+        let one = &self.one;
         out.clear();
         out.resize(rows * nt, 0.0);
         for blk in 0..rows / 3 {
             for c in 0..n {
-                let v = self.pre.r
+                let v = problem.pre.r
                     * Vector3::new(
                         one[(3 * blk) * n + c],
                         one[(3 * blk + 1) * n + c],
@@ -341,7 +415,7 @@ impl PoseProblem<'_> {
                 }
             }
         }
-        if let Some(t) = self.tools
+        if let Some(t) = problem.tools
             && t.tool_of_row[i] > 0
         {
             let e = t.extra[t.tool_of_row[i] - 1];
@@ -352,7 +426,7 @@ impl PoseProblem<'_> {
                 }
             }
         }
-        self.pre.compose(&tcp)
+        problem.pre.compose(&tcp)
     }
 }
 
@@ -362,11 +436,11 @@ impl PoseProblem<'_> {
         let m = self.joints.len();
         let nt = self.n_total();
         let orient = self.orientation.is_some();
-        let mut one = Vec::with_capacity(6 * nt);
+        let mut ev = self.evaluator(params);
         let mut row = Vec::with_capacity(6 * nt);
         let mut line = vec![0.0; free.len()];
         for i in 0..m {
-            let pose = self.row_jacobian(params, i, orient, &mut one, &mut row);
+            let pose = ev.row_jacobian(i, orient, &mut row);
             let w = self.weight(i);
             let r = self.measured[i] - pose.t;
             for k in 0..3 {

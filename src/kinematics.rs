@@ -673,6 +673,150 @@ pub enum CompileEnd {
     Flange,
 }
 
+/// One operation of a [`PreparedChain`]: its parameter value, and for a rotation without a
+/// joint variable its sine and cosine.
+#[derive(Debug, Clone, Copy)]
+struct PreparedOp {
+    kind: OpKind,
+    param: usize,
+    joint: Option<usize>,
+    /// `params[param]` with a joint variable (the joint value is added per pose), else
+    /// `params[param] + 0.0`: exactly the values [`Model::fk`] applies.
+    value: f64,
+    /// `value.sin_cos()` for rotations without a joint variable.
+    sin_cos: (f64, f64),
+}
+
+/// A chain with its parameter values fixed, for evaluating [`Model::fk`] and
+/// [`Model::jacobian`] at many joint values with the same parameters (identification passes
+/// over every pose): the sine and cosine of every rotation without a joint variable are
+/// computed once here instead of once per pose (9 of the 15 rotations of the IRB 140 chain).
+/// Every operation is applied in the same order with the same values as in [`Model::fk`], so
+/// the results are bit-identical to it. Built by [`Model::prepare`].
+#[derive(Debug, Clone)]
+pub struct PreparedChain {
+    ops: Vec<PreparedOp>,
+    n_params: usize,
+}
+
+/// Scratch space of [`PreparedChain::jacobian`] (one per thread; reused between poses).
+#[derive(Debug, Clone, Default)]
+pub struct JacobianScratch {
+    frames: Vec<OpFrame>,
+}
+
+impl Model {
+    /// The chain with `params` fixed ([`PreparedChain`]).
+    pub fn prepare(&self, params: &[f64]) -> PreparedChain {
+        let ops = self
+            .ops()
+            .map(|op| {
+                let value = match op.joint {
+                    Some(_) => params[op.param],
+                    None => params[op.param] + 0.0,
+                };
+                let sin_cos = if op.kind.is_rotation() && op.joint.is_none() {
+                    value.sin_cos()
+                } else {
+                    (0.0, 1.0)
+                };
+                PreparedOp {
+                    kind: op.kind,
+                    param: op.param,
+                    joint: op.joint,
+                    value,
+                    sin_cos,
+                }
+            })
+            .collect();
+        PreparedChain {
+            ops,
+            n_params: self.n_params(),
+        }
+    }
+}
+
+impl PreparedChain {
+    #[inline]
+    fn apply(pose: &mut Pose, op: &PreparedOp, q: &[f64]) {
+        match op.joint {
+            Some(j) => pose.apply(op.kind, op.value + q[j]),
+            None => match op.kind {
+                OpKind::Rx => rotate_columns_sc(&mut pose.r, 1, 2, op.sin_cos),
+                OpKind::Ry => rotate_columns_sc(&mut pose.r, 2, 0, op.sin_cos),
+                OpKind::Rz => rotate_columns_sc(&mut pose.r, 0, 1, op.sin_cos),
+                kind => pose.apply(kind, op.value),
+            },
+        }
+    }
+
+    /// [`Model::fk`] at joint values `q` (rad).
+    pub fn fk(&self, q: &[f64]) -> Pose {
+        let mut pose = Pose::identity();
+        for op in &self.ops {
+            Self::apply(&mut pose, op, q);
+        }
+        pose
+    }
+
+    /// [`Model::jacobian`] at joint values `q` (rad): `out` (resized to `rows × n`, row-major)
+    /// and the TCP pose.
+    pub fn jacobian(
+        &self,
+        q: &[f64],
+        orientation: bool,
+        out: &mut Vec<f64>,
+        scratch: &mut JacobianScratch,
+    ) -> Pose {
+        let n = self.n_params;
+        let rows = if orientation { 6 } else { 3 };
+        out.clear();
+        out.resize(rows * n, 0.0);
+        let frames = &mut scratch.frames;
+        frames.clear();
+        let mut tcp = Pose::identity();
+        for op in &self.ops {
+            let axis = op.kind.axis() as usize;
+            frames.push(OpFrame {
+                axis_world: tcp.r.column(axis).into_owned(),
+                origin: tcp.t,
+                rotation: op.kind.is_rotation(),
+            });
+            Self::apply(&mut tcp, op, q);
+        }
+        for (op, f) in self.ops.iter().zip(frames.iter()) {
+            let c = op.param;
+            if f.rotation {
+                let d = f.axis_world.cross(&(tcp.t - f.origin));
+                for r in 0..3 {
+                    out[r * n + c] += d[r];
+                }
+                if orientation {
+                    for r in 0..3 {
+                        out[(3 + r) * n + c] += f.axis_world[r];
+                    }
+                }
+            } else {
+                for r in 0..3 {
+                    out[r * n + c] += f.axis_world[r];
+                }
+            }
+        }
+        tcp
+    }
+}
+
+/// [`rotate_columns`] with the sine and cosine given.
+#[inline]
+fn rotate_columns_sc(r: &mut Matrix3<f64>, a: usize, b: usize, (s, c): (f64, f64)) {
+    for i in 0..3 {
+        let ra = r[(i, a)];
+        let rb = r[(i, b)];
+        r[(i, a)] = ra * c + rb * s;
+        r[(i, b)] = -ra * s + rb * c;
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -702,6 +846,25 @@ mod tests {
             assert!((a.t - b.t).norm() < 1e-10 && (a.r - b.r).norm() < 1e-13);
             let (a, b) = (m.flange_pose(&p, &q), fl.fk(&q));
             assert!((a.t - b.t).norm() < 1e-10 && (a.r - b.r).norm() < 1e-13);
+        }
+    }
+
+    #[test]
+    fn prepared_chain_is_bit_identical_to_model() {
+        let m = crate::robots::irb140().with_tool_orientation().unwrap();
+        let p = crate::simulation::table35_truth(&crate::robots::irb140());
+        let mut p = p;
+        p.resize(m.n_params(), 0.01);
+        let chain = m.prepare(&p);
+        let mut scratch = JacobianScratch::default();
+        let (mut a, mut b) = (Vec::new(), Vec::new());
+        for q in crate::simulation::Simulator::new(4).random_joints(&m, 50) {
+            assert_eq!(m.fk(&p, &q), chain.fk(&q));
+            let pa = m.jacobian(&p, &q, true, &mut a);
+            let pb = chain.jacobian(&q, true, &mut b, &mut scratch);
+            assert_eq!(pa, pb);
+            assert_eq!(a, b);
+            assert_eq!(a.len(), 6 * m.n_params());
         }
     }
 
