@@ -597,6 +597,11 @@ fn fit_tool_and_registration(
     (p, reg)
 }
 
+/// Stall test of the identifiability table's Levenberg-Marquardt runs on the unreduced models
+/// ([`LmOptions::stall_window`], [`LmOptions::stall_rel_tol`]): stop when the cost fell by
+/// less than a relative 1e-9 over 3 accepted iterations.
+pub const TABLE_STALL: (usize, f64) = (3, 1e-9);
+
 /// Runs the whole calibration on position, full-pose and/or multi-reflector data.
 ///
 /// With orientations the model must carry the tool orientation
@@ -994,8 +999,23 @@ pub fn calibrate_poses(
             .collect();
         let last = i + 1 == analysis.steps.len();
         let set = if last { analysis.free.clone() } else { set };
-        let lm = if opts.table_lm || last {
+        // The table's runs before the last creep along their null space (exact redundancies)
+        // while the fit no longer changes: they stop when the cost stalls (TABLE_STALL), not
+        // at the iteration limit; the reduced model's run is the result and converges.
+        let lm = if last {
             Some(levenberg_marquardt_pose(&problem, &start, &set, &opts.lm))
+        } else if opts.table_lm {
+            let table_opts = LmOptions {
+                stall_window: TABLE_STALL.0,
+                stall_rel_tol: TABLE_STALL.1,
+                ..opts.lm
+            };
+            Some(levenberg_marquardt_pose(
+                &problem,
+                &start,
+                &set,
+                &table_opts,
+            ))
         } else {
             None
         };

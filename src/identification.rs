@@ -33,6 +33,10 @@ pub enum Termination {
     NoImprovement,
     /// The iteration limit was reached first.
     IterationLimit,
+    /// The cost fell by less than [`LmOptions::stall_rel_tol`] (relative) over the last
+    /// [`LmOptions::stall_window`] accepted iterations: the iteration creeps (along the null
+    /// space of a model with exact redundancies) without changing the fit.
+    Stalled,
 }
 
 impl std::fmt::Display for Termination {
@@ -41,6 +45,7 @@ impl std::fmt::Display for Termination {
             Termination::Converged => "converged",
             Termination::NoImprovement => "no improvement possible",
             Termination::IterationLimit => "iteration limit",
+            Termination::Stalled => "stalled",
         })
     }
 }
@@ -73,6 +78,11 @@ pub struct LmOptions {
     pub solver: StepSolver,
     /// Compute the parameters' standard deviations at the end (one more pass over the poses).
     pub std_dev: bool,
+    /// Stall test: stop ([`Termination::Stalled`]) when the cost fell by less than
+    /// `stall_rel_tol` (relative) over the last `stall_window` accepted iterations; 0 = off.
+    pub stall_window: usize,
+    /// Relative cost decrease of the stall test.
+    pub stall_rel_tol: f64,
 }
 
 impl Default for LmOptions {
@@ -85,6 +95,8 @@ impl Default for LmOptions {
             rel_cost_tol: 1e-10,
             solver: StepSolver::Auto,
             std_dev: true,
+            stall_window: 0,
+            stall_rel_tol: 1e-9,
         }
     }
 }
@@ -465,7 +477,25 @@ impl PoseProblem<'_> {
     /// The normal equations `JᵀJ` and `Jᵀb` of the weighted free columns, accumulated block by
     /// block (memory independent of the number of poses).
     pub fn normal_equations(&self, params: &[f64], free: &[usize]) -> (DMatrix<f64>, DVector<f64>) {
+        let (g, jtb, _) = self.normal_equations_and_reduced(params, free, false);
+        (g, jtb)
+    }
+
+    /// [`PoseProblem::normal_equations`] and, with `reduced`, [`PoseProblem::reduced_system`]
+    /// from the same pass over the rows (identical results to the two separate calls).
+    #[allow(clippy::type_complexity)]
+    fn normal_equations_and_reduced(
+        &self,
+        params: &[f64],
+        free: &[usize],
+        reduced: bool,
+    ) -> (
+        DMatrix<f64>,
+        DVector<f64>,
+        Option<(DMatrix<f64>, DVector<f64>)>,
+    ) {
         const BLOCK: usize = 1024;
+        let mut red = reduced.then(|| RowReducer::new(free.len()));
         let nf = free.len();
         let mut g = DMatrix::zeros(nf, nf);
         let mut jtb = DVector::zeros(nf);
@@ -486,6 +516,9 @@ impl PoseProblem<'_> {
             jtb.gemv(1.0, &a, &bb.rows(0, k), 1.0);
         };
         self.for_each_row(params, free, |row, b| {
+            if let Some(red) = red.as_mut() {
+                red.push(row, b);
+            }
             blk.column_mut(k).copy_from_slice(row);
             bb[k] = b;
             k += 1;
@@ -495,7 +528,11 @@ impl PoseProblem<'_> {
             }
         });
         flush(&blk, &bb, k, &mut g, &mut jtb);
-        (g, jtb)
+        let reduced = red.map(|red| {
+            let (r, c, _) = red.finish();
+            (r, c)
+        });
+        (g, jtb, reduced)
     }
 
     /// The triangular factor of the weighted free columns and the reduced residual
@@ -555,6 +592,8 @@ pub fn levenberg_marquardt_pose(
         mu: opts.mu0,
     }];
     let mut mu = opts.mu0;
+    // Accepted costs, for the stall test.
+    let mut costs = vec![cost];
     let mut iterations = 0;
     let mut termination = Termination::IterationLimit;
     let nf = free.len();
@@ -570,8 +609,12 @@ pub fn levenberg_marquardt_pose(
             opts.std_dev,
         );
     }
+    // The QR path's reduced system comes from the same pass as the normal equations when the
+    // previous iteration took that path (the choice rarely changes between iterations).
+    let mut prev_qr = false;
     while iterations < opts.max_iterations {
-        let (g, jtb_raw) = problem.normal_equations(&params, free);
+        let (g, jtb_raw, pre_reduced) =
+            problem.normal_equations_and_reduced(&params, free, prev_qr);
         // Column scaling to unit norm: a change of variables Δ = S Δs that leaves the minimiser
         // of each damped subproblem unchanged when the damping is expressed in original units.
         let scale: Vec<f64> = (0..nf)
@@ -609,7 +652,13 @@ pub fn levenberg_marquardt_pose(
         };
         // For the QR path, reduce the tall system once (streaming): ‖JsΔ − b‖ = ‖RΔ − Qᵀb‖ +
         // const, and R(J·S) = R(J)·S, so each damping trial only factorises [R; √μ·D].
-        let mut qr_system: Option<(DMatrix<f64>, DVector<f64>)> = None;
+        let mut qr_system: Option<(DMatrix<f64>, DVector<f64>)> = pre_reduced.map(|(mut r, c)| {
+            for (col, s) in scale.iter().enumerate() {
+                r.column_mut(col).scale_mut(*s);
+            }
+            (r, c)
+        });
+        prev_qr = !use_cholesky;
         let reduce = |qr_system: &mut Option<(DMatrix<f64>, DVector<f64>)>| {
             if qr_system.is_none() {
                 let (mut r, c) = problem.reduced_system(&params, free);
@@ -682,7 +731,13 @@ pub fn levenberg_marquardt_pose(
                 accepted = true;
                 if rel < opts.rel_cost_tol {
                     termination = Termination::Converged;
+                } else if opts.stall_window > 0 && costs.len() >= opts.stall_window {
+                    let old = costs[costs.len() - opts.stall_window];
+                    if old - cost < opts.stall_rel_tol * old {
+                        termination = Termination::Stalled;
+                    }
                 }
+                costs.push(cost);
                 break;
             }
             // A step that cannot change the cost any more means we are at the minimum.
@@ -696,7 +751,7 @@ pub fn levenberg_marquardt_pose(
         if !accepted && termination != Termination::Converged {
             termination = Termination::NoImprovement;
         }
-        if !accepted || termination == Termination::Converged {
+        if !accepted || matches!(termination, Termination::Converged | Termination::Stalled) {
             break;
         }
     }
