@@ -894,20 +894,26 @@ pub fn pose_information_matrix(
     Some(g / s2)
 }
 
-/// Rows reduced per QR of a [`RowReducer`].
+/// Rows reduced per block of a [`RowReducer`].
 const REDUCER_BLOCK: usize = 1024;
 
 /// Least-squares rows reduced block by block to the triangular factor (a "tall-skinny QR"):
 /// after all rows `[a_i | b_i]` are pushed, `R` (n × n, upper triangular) and `c` satisfy
 /// `‖A x − b‖² = ‖R x − c‖² + rest` for every `x`, with `AᵀA = RᵀR`. Memory is independent of
 /// the number of rows.
+///
+/// Each block of rows is stored column by column and eliminated below `R` by Householder
+/// reflections that touch only row `j` of `R` and the block (the rest of `R`'s column `j` is
+/// already zero), so the work is dot products and updates over contiguous columns.
 #[derive(Debug, Clone)]
 pub struct RowReducer {
     n: usize,
-    r: DMatrix<f64>,
-    c: DVector<f64>,
+    /// `R`, column-major (`r[j * n + i]` = R(i, j)).
+    r: Vec<f64>,
+    c: Vec<f64>,
     rest: f64,
-    buf: Vec<f64>,
+    /// The block, column-major: column `j` is `blk[j * REDUCER_BLOCK ..][..k]`.
+    blk: Vec<f64>,
     rhs: Vec<f64>,
 }
 
@@ -916,17 +922,20 @@ impl RowReducer {
     pub fn new(n: usize) -> Self {
         RowReducer {
             n,
-            r: DMatrix::zeros(n, n),
-            c: DVector::zeros(n),
+            r: vec![0.0; n * n],
+            c: vec![0.0; n],
             rest: 0.0,
-            buf: Vec::with_capacity(REDUCER_BLOCK * n),
+            blk: vec![0.0; REDUCER_BLOCK * n],
             rhs: Vec::with_capacity(REDUCER_BLOCK),
         }
     }
 
     /// Adds one row `a` (length n) with right-hand side `b`.
     pub fn push(&mut self, a: &[f64], b: f64) {
-        self.buf.extend_from_slice(&a[..self.n]);
+        let k = self.rhs.len();
+        for (j, v) in a[..self.n].iter().enumerate() {
+            self.blk[j * REDUCER_BLOCK + k] = *v;
+        }
         self.rhs.push(b);
         if self.rhs.len() == REDUCER_BLOCK {
             self.flush();
@@ -939,24 +948,37 @@ impl RowReducer {
             return;
         }
         let n = self.n;
-        let mut a = DMatrix::zeros(n + k, n);
-        a.view_mut((0, 0), (n, n)).copy_from(&self.r);
-        for (i, row) in self.buf.chunks_exact(n).enumerate() {
-            for (c, v) in row.iter().enumerate() {
-                a[(n + i, c)] = *v;
+        for j in 0..n {
+            let (head, tail) = self.blk.split_at_mut((j + 1) * REDUCER_BLOCK);
+            let vj = &head[j * REDUCER_BLOCK..j * REDUCER_BLOCK + k];
+            let sigma: f64 = vj.iter().map(|v| v * v).sum();
+            if sigma == 0.0 {
+                continue;
+            }
+            let x0 = self.r[j * n + j];
+            let norm = (x0 * x0 + sigma).sqrt();
+            let alpha = if x0 > 0.0 { -norm } else { norm };
+            let v0 = x0 - alpha;
+            // H = I − β v vᵀ with v = [v0; vj], β = 2 / vᵀv.
+            let beta = 2.0 / (v0 * v0 + sigma);
+            self.r[j * n + j] = alpha;
+            for l in j + 1..n {
+                let col = &mut tail[(l - j - 1) * REDUCER_BLOCK..(l - j - 1) * REDUCER_BLOCK + k];
+                let dot: f64 = vj.iter().zip(col.iter()).map(|(a, b)| a * b).sum();
+                let f = beta * (v0 * self.r[l * n + j] + dot);
+                self.r[l * n + j] -= f * v0;
+                for (x, a) in col.iter_mut().zip(vj) {
+                    *x -= f * a;
+                }
+            }
+            let dot: f64 = vj.iter().zip(self.rhs.iter()).map(|(a, b)| a * b).sum();
+            let f = beta * (v0 * self.c[j] + dot);
+            self.c[j] -= f * v0;
+            for (x, a) in self.rhs.iter_mut().zip(vj) {
+                *x -= f * a;
             }
         }
-        let mut rhs = DVector::zeros(n + k);
-        rhs.rows_mut(0, n).copy_from(&self.c);
-        for (i, v) in self.rhs.iter().enumerate() {
-            rhs[n + i] = *v;
-        }
-        let qr = a.qr();
-        qr.q_tr_mul(&mut rhs);
-        self.r = qr.r();
-        self.c = rhs.rows(0, n).into_owned();
-        self.rest += rhs.rows(n, k).norm_squared();
-        self.buf.clear();
+        self.rest += self.rhs.iter().map(|v| v * v).sum::<f64>();
         self.rhs.clear();
     }
 
@@ -964,6 +986,49 @@ impl RowReducer {
     /// explain.
     pub fn finish(mut self) -> (DMatrix<f64>, DVector<f64>, f64) {
         self.flush();
-        (self.r, self.c, self.rest)
+        let n = self.n;
+        (
+            DMatrix::from_vec(n, n, self.r),
+            DVector::from_vec(self.c),
+            self.rest,
+        )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn row_reducer_matches_a_dense_qr() {
+        // 2500 rows (three blocks) of a badly scaled 7-column problem.
+        let (m, n) = (2500, 7);
+        let a = DMatrix::from_fn(m, n, |i, j| {
+            let x = ((i * 31 + j * 17) % 97) as f64 / 97.0 - 0.5;
+            x * 10f64.powi(j as i32 - 3) + if j == 6 { 1e-3 * (i as f64).sin() } else { 0.0 }
+        });
+        let b = DVector::from_fn(m, |i, _| ((i * 7) % 13) as f64 - 6.0);
+        let mut red = RowReducer::new(n);
+        for i in 0..m {
+            let row: Vec<f64> = a.row(i).iter().copied().collect();
+            red.push(&row, b[i]);
+        }
+        let (r, c, rest) = red.finish();
+        // RᵀR = AᵀA, Rᵀc = Aᵀb, ‖c‖² + rest = ‖b‖², R upper triangular.
+        let ata = a.transpose() * &a;
+        let err = (r.transpose() * &r - &ata).norm() / ata.norm();
+        assert!(err < 1e-13, "RᵀR vs AᵀA: {err:e}");
+        let atb = a.transpose() * &b;
+        assert!((r.transpose() * &c - &atb).norm() < 1e-10 * atb.norm());
+        assert!((c.norm_squared() + rest - b.norm_squared()).abs() < 1e-10 * b.norm_squared());
+        for i in 0..n {
+            for j in 0..i {
+                assert_eq!(r[(i, j)], 0.0);
+            }
+        }
+        // The least-squares solution equals the normal equations' one.
+        let x = r.solve_upper_triangular(&c).unwrap();
+        let y = ata.cholesky().unwrap().solve(&atb);
+        assert!((x - &y).norm() < 1e-8 * y.norm());
     }
 }
