@@ -495,7 +495,7 @@ impl PoseProblem<'_> {
         Option<(DMatrix<f64>, DVector<f64>)>,
     ) {
         const BLOCK: usize = 1024;
-        let mut red = reduced.then(|| RowReducer::new(free.len()));
+        let mut red = reduced.then(|| BlockReducer::new(free.len()));
         let nf = free.len();
         let mut g = DMatrix::zeros(nf, nf);
         let mut jtb = DVector::zeros(nf);
@@ -536,9 +536,9 @@ impl PoseProblem<'_> {
     }
 
     /// The triangular factor of the weighted free columns and the reduced residual
-    /// (`‖JΔ − b‖² = ‖RΔ − c‖² + const`), by a streaming QR ([`RowReducer`]).
+    /// (`‖JΔ − b‖² = ‖RΔ − c‖² + const`), by a streaming QR (as [`RowReducer`]).
     pub fn reduced_system(&self, params: &[f64], free: &[usize]) -> (DMatrix<f64>, DVector<f64>) {
-        let mut red = RowReducer::new(free.len());
+        let mut red = BlockReducer::new(free.len());
         self.for_each_row(params, free, |row, b| red.push(row, b));
         let (r, c, _) = red.finish();
         (r, c)
@@ -894,7 +894,7 @@ pub fn pose_information_matrix(
     Some(g / s2)
 }
 
-/// Rows reduced per block of a [`RowReducer`].
+/// Rows reduced per QR of a [`RowReducer`].
 const REDUCER_BLOCK: usize = 1024;
 
 /// Least-squares rows reduced block by block to the triangular factor (a "tall-skinny QR"):
@@ -902,11 +902,82 @@ const REDUCER_BLOCK: usize = 1024;
 /// `‖A x − b‖² = ‖R x − c‖² + rest` for every `x`, with `AᵀA = RᵀR`. Memory is independent of
 /// the number of rows.
 ///
-/// Each block of rows is stored column by column and eliminated below `R` by Householder
-/// reflections that touch only row `j` of `R` and the block (the rest of `R`'s column `j` is
-/// already zero), so the work is dot products and updates over contiguous columns.
+/// The identifiability analysis uses this one (nalgebra's QR of `[R; block]`): which of two
+/// exactly redundant parameters it removes is decided by rounding, and this keeps that choice
+/// as it was. The LM passes use the faster `BlockReducer` (own Householder kernel).
 #[derive(Debug, Clone)]
 pub struct RowReducer {
+    n: usize,
+    r: DMatrix<f64>,
+    c: DVector<f64>,
+    rest: f64,
+    buf: Vec<f64>,
+    rhs: Vec<f64>,
+}
+
+impl RowReducer {
+    /// A reducer of rows with `n` columns.
+    pub fn new(n: usize) -> Self {
+        RowReducer {
+            n,
+            r: DMatrix::zeros(n, n),
+            c: DVector::zeros(n),
+            rest: 0.0,
+            buf: Vec::with_capacity(REDUCER_BLOCK * n),
+            rhs: Vec::with_capacity(REDUCER_BLOCK),
+        }
+    }
+
+    /// Adds one row `a` (length n) with right-hand side `b`.
+    pub fn push(&mut self, a: &[f64], b: f64) {
+        self.buf.extend_from_slice(&a[..self.n]);
+        self.rhs.push(b);
+        if self.rhs.len() == REDUCER_BLOCK {
+            self.flush();
+        }
+    }
+
+    fn flush(&mut self) {
+        let k = self.rhs.len();
+        if k == 0 {
+            return;
+        }
+        let n = self.n;
+        let mut a = DMatrix::zeros(n + k, n);
+        a.view_mut((0, 0), (n, n)).copy_from(&self.r);
+        for (i, row) in self.buf.chunks_exact(n).enumerate() {
+            for (c, v) in row.iter().enumerate() {
+                a[(n + i, c)] = *v;
+            }
+        }
+        let mut rhs = DVector::zeros(n + k);
+        rhs.rows_mut(0, n).copy_from(&self.c);
+        for (i, v) in self.rhs.iter().enumerate() {
+            rhs[n + i] = *v;
+        }
+        let qr = a.qr();
+        qr.q_tr_mul(&mut rhs);
+        self.r = qr.r();
+        self.c = rhs.rows(0, n).into_owned();
+        self.rest += rhs.rows(n, k).norm_squared();
+        self.buf.clear();
+        self.rhs.clear();
+    }
+
+    /// The factor `R`, the reduced right-hand side `c` and the part of `‖b‖²` no `x` can
+    /// explain.
+    pub fn finish(mut self) -> (DMatrix<f64>, DVector<f64>, f64) {
+        self.flush();
+        (self.r, self.c, self.rest)
+    }
+}
+
+/// [`RowReducer`] for the Levenberg-Marquardt passes: the same reduction, but each block of
+/// rows is stored column by column and eliminated below `R` by Householder reflections that
+/// touch only row `j` of `R` and the block (the rest of `R`'s column `j` is already zero), so
+/// the work is dot products and updates over contiguous columns.
+#[derive(Debug, Clone)]
+pub(crate) struct BlockReducer {
     n: usize,
     /// `R`, column-major (`r[j * n + i]` = R(i, j)).
     r: Vec<f64>,
@@ -917,10 +988,10 @@ pub struct RowReducer {
     rhs: Vec<f64>,
 }
 
-impl RowReducer {
+impl BlockReducer {
     /// A reducer of rows with `n` columns.
-    pub fn new(n: usize) -> Self {
-        RowReducer {
+    pub(crate) fn new(n: usize) -> Self {
+        BlockReducer {
             n,
             r: vec![0.0; n * n],
             c: vec![0.0; n],
@@ -931,7 +1002,7 @@ impl RowReducer {
     }
 
     /// Adds one row `a` (length n) with right-hand side `b`.
-    pub fn push(&mut self, a: &[f64], b: f64) {
+    pub(crate) fn push(&mut self, a: &[f64], b: f64) {
         let k = self.rhs.len();
         for (j, v) in a[..self.n].iter().enumerate() {
             self.blk[j * REDUCER_BLOCK + k] = *v;
@@ -984,7 +1055,7 @@ impl RowReducer {
 
     /// The factor `R`, the reduced right-hand side `c` and the part of `‖b‖²` no `x` can
     /// explain.
-    pub fn finish(mut self) -> (DMatrix<f64>, DVector<f64>, f64) {
+    pub(crate) fn finish(mut self) -> (DMatrix<f64>, DVector<f64>, f64) {
         self.flush();
         let n = self.n;
         (
@@ -1000,7 +1071,7 @@ mod tests {
     use super::*;
 
     #[test]
-    fn row_reducer_matches_a_dense_qr() {
+    fn block_reducer_matches_a_dense_qr() {
         // 2500 rows (three blocks) of a badly scaled 7-column problem.
         let (m, n) = (2500, 7);
         let a = DMatrix::from_fn(m, n, |i, j| {
@@ -1008,7 +1079,7 @@ mod tests {
             x * 10f64.powi(j as i32 - 3) + if j == 6 { 1e-3 * (i as f64).sin() } else { 0.0 }
         });
         let b = DVector::from_fn(m, |i, _| ((i * 7) % 13) as f64 - 6.0);
-        let mut red = RowReducer::new(n);
+        let mut red = BlockReducer::new(n);
         for i in 0..m {
             let row: Vec<f64> = a.row(i).iter().copied().collect();
             red.push(&row, b[i]);
