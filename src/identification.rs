@@ -607,11 +607,15 @@ pub fn levenberg_marquardt_pose(
             history,
             res,
             opts.std_dev,
+            None,
         );
     }
     // The QR path's reduced system comes from the same pass as the normal equations when the
     // previous iteration took that path (the choice rarely changes between iterations).
     let mut prev_qr = false;
+    // The normal equations at the current parameters, when no step was accepted after them
+    // (the standard deviations need them at the end).
+    let mut g_final: Option<DMatrix<f64>> = None;
     while iterations < opts.max_iterations {
         let (g, jtb_raw, pre_reduced) =
             problem.normal_equations_and_reduced(&params, free, prev_qr);
@@ -748,6 +752,7 @@ pub fn levenberg_marquardt_pose(
             }
             mu *= opts.lambda;
         }
+        g_final = if accepted { None } else { Some(g.clone()) };
         if !accepted && termination != Termination::Converged {
             termination = Termination::NoImprovement;
         }
@@ -764,6 +769,7 @@ pub fn levenberg_marquardt_pose(
         history,
         res,
         opts.std_dev,
+        g_final,
     )
 }
 
@@ -777,9 +783,10 @@ fn finish(
     history: Vec<IterationStats>,
     residuals: (Vec<Vector3<f64>>, Option<Vec<Vector3<f64>>>),
     with_std_dev: bool,
+    normal: Option<DMatrix<f64>>,
 ) -> LmResult {
     let std_dev = if with_std_dev {
-        parameter_std_dev(problem, &params, free, &residuals)
+        parameter_std_dev(problem, &params, free, &residuals, normal)
     } else {
         None
     };
@@ -802,6 +809,7 @@ fn parameter_std_dev(
     params: &[f64],
     free: &[usize],
     residuals: &(Vec<Vector3<f64>>, Option<Vec<Vector3<f64>>>),
+    normal: Option<DMatrix<f64>>,
 ) -> Option<Vec<f64>> {
     let nf = free.len();
     let rows = problem.rows_per_pose() * problem.joints.len();
@@ -809,7 +817,8 @@ fn parameter_std_dev(
         return None;
     }
     // Scales from the normal equations; R of the scaled Jacobian by a streaming QR.
-    let (g, _) = problem.normal_equations(params, free);
+    // JᵀJ at `params`: the last iteration's when no step followed it.
+    let g = normal.unwrap_or_else(|| problem.normal_equations(params, free).0);
     let mut scale = vec![1.0; nf];
     for (c, s) in scale.iter_mut().enumerate() {
         let nrm = g[(c, c)].max(0.0).sqrt();
