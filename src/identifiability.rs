@@ -295,7 +295,7 @@ pub fn analyse_pose_keeping(
     let mut line = vec![0.0; nc];
     let mut sq = vec![0.0; nc];
     for i in 0..m {
-        ev.row_jacobian(i, orient, &mut row);
+        ev.row_jacobian_exact(i, orient, &mut row);
         sq.fill(0.0);
         for r in 0..rpp {
             let w = if r < 3 { 1.0 } else { rot_weight };

@@ -363,7 +363,7 @@ impl PoseProblem<'_> {
     ) -> Pose {
         let mut ev = self.evaluator(params);
         std::mem::swap(&mut ev.one, one);
-        let pose = ev.row_jacobian(i, orientation, out);
+        let pose = ev.row_jacobian_exact(i, orientation, out);
         std::mem::swap(&mut ev.one, one);
         pose
     }
@@ -388,15 +388,19 @@ impl RowEvaluator<'_> {
         }
     }
 
-    /// Predicted measured pose of row `i` in the device frame ([`PoseProblem::predict_pose`]).
+    /// Predicted measured pose of row `i` in the device frame ([`PoseProblem::predict_pose`],
+    /// to rounding: the chain is applied to the registration).
     pub fn pose(&self, i: usize) -> Pose {
-        self.problem
-            .pre
-            .compose(&self.chain(i).fk(&self.problem.joints[i]))
+        self.chain(i)
+            .fk_from(&self.problem.pre, &self.problem.joints[i])
     }
 
-    /// [`PoseProblem::row_jacobian`] of row `i`.
-    pub fn row_jacobian(&mut self, i: usize, orientation: bool, out: &mut Vec<f64>) -> Pose {
+    /// [`PoseProblem::row_jacobian`] of row `i`, computed as the chain's Jacobian rotated into
+    /// the device frame afterwards: bit for bit the numbers of [`Model::jacobian`]. The
+    /// identifiability analysis uses it, because which of two exactly redundant parameters it
+    /// removes is decided by rounding; [`RowEvaluator::row_jacobian`] (the chain started at the
+    /// registration) agrees to rounding and is cheaper.
+    pub fn row_jacobian_exact(&mut self, i: usize, orientation: bool, out: &mut Vec<f64>) -> Pose {
         let problem = self.problem;
         let n = problem.model.n_params();
         let nt = problem.n_total();
@@ -427,7 +431,14 @@ impl RowEvaluator<'_> {
                 }
             }
         }
-        if let Some(t) = problem.tools
+        self.move_tool_columns(i, rows, out);
+        problem.pre.compose(&tcp)
+    }
+
+    /// Rows of an extra reflector: the TCP translation columns belong to its own offsets.
+    fn move_tool_columns(&self, i: usize, rows: usize, out: &mut [f64]) {
+        let nt = self.problem.n_total();
+        if let Some(t) = self.problem.tools
             && t.tool_of_row[i] > 0
         {
             let e = t.extra[t.tool_of_row[i] - 1];
@@ -438,7 +449,33 @@ impl RowEvaluator<'_> {
                 }
             }
         }
-        problem.pre.compose(&tcp)
+    }
+
+    /// [`PoseProblem::row_jacobian`] of row `i` (to rounding; see
+    /// [`RowEvaluator::row_jacobian_exact`]).
+    pub fn row_jacobian(&mut self, i: usize, orientation: bool, out: &mut Vec<f64>) -> Pose {
+        let problem = self.problem;
+        let n = problem.model.n_params();
+        let nt = problem.n_total();
+        let rows = if orientation { 6 } else { 3 };
+        let chain = match problem.tools {
+            Some(t) => &self.chains[t.tool_of_row[i]],
+            None => &self.chains[0],
+        };
+        out.clear();
+        out.resize(rows * nt, 0.0);
+        // The chain starts at the registration: columns and pose come out in the device frame.
+        let pose = chain.jacobian_into(
+            &problem.pre,
+            &problem.joints[i],
+            orientation,
+            out,
+            nt,
+            &mut self.scratch,
+        );
+        debug_assert!(n <= nt);
+        self.move_tool_columns(i, rows, out);
+        pose
     }
 }
 

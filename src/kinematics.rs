@@ -752,7 +752,13 @@ impl PreparedChain {
 
     /// [`Model::fk`] at joint values `q` (rad).
     pub fn fk(&self, q: &[f64]) -> Pose {
-        let mut pose = Pose::identity();
+        self.fk_from(&Pose::identity(), q)
+    }
+
+    /// `start · FK(q)`, with the chain applied to `start` (not bit-identical to composing
+    /// afterwards: the rounding differs).
+    pub fn fk_from(&self, start: &Pose, q: &[f64]) -> Pose {
+        let mut pose = *start;
         for op in &self.ops {
             Self::apply(&mut pose, op, q);
         }
@@ -772,9 +778,25 @@ impl PreparedChain {
         let rows = if orientation { 6 } else { 3 };
         out.clear();
         out.resize(rows * n, 0.0);
+        self.jacobian_into(&Pose::identity(), q, orientation, out, n, scratch)
+    }
+
+    /// The Jacobian of `start · FK(q)` (columns in `start`'s parent frame) added into `out`
+    /// (row-major with row length `stride ≥ n`: `out[r * stride + c]`, zeroed by the caller),
+    /// and the pose `start · FK(q)`.
+    pub fn jacobian_into(
+        &self,
+        start: &Pose,
+        q: &[f64],
+        orientation: bool,
+        out: &mut [f64],
+        stride: usize,
+        scratch: &mut JacobianScratch,
+    ) -> Pose {
+        let n = stride;
         let frames = &mut scratch.frames;
         frames.clear();
-        let mut tcp = Pose::identity();
+        let mut tcp = *start;
         for op in &self.ops {
             let axis = op.kind.axis() as usize;
             frames.push(OpFrame {
