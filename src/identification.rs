@@ -18,7 +18,7 @@
 //! after the model's).
 
 use crate::kinematics::rotation_error;
-use crate::kinematics::{JacobianScratch, Model, Pose, PreparedChain};
+use crate::kinematics::{JacobianScratch, JointSinCos, Model, Pose, PreparedChain, joint_sin_cos};
 use crate::stats::ErrorStats;
 use nalgebra::{DMatrix, DVector, Matrix3, Vector3};
 use serde::Serialize;
@@ -270,6 +270,16 @@ impl PoseProblem<'_> {
 
     /// The rows' chains with `params` fixed ([`RowEvaluator`]), for passes over every row.
     pub fn evaluator(&self, params: &[f64]) -> RowEvaluator<'_> {
+        self.evaluator_with(params, None)
+    }
+
+    /// [`PoseProblem::evaluator`] with the joints' sines and cosines given
+    /// ([`joint_sin_cos`] of `joints`): the passes then need no `sin_cos` at all.
+    fn evaluator_with<'s>(
+        &'s self,
+        params: &[f64],
+        qsc: Option<&'s [JointSinCos]>,
+    ) -> RowEvaluator<'s> {
         let n_tools = 1 + self.tools.map(|t| t.extra.len()).unwrap_or(0);
         let mut buf = Vec::new();
         let chains = (0..n_tools)
@@ -291,6 +301,7 @@ impl PoseProblem<'_> {
             .collect();
         RowEvaluator {
             problem: *self,
+            qsc,
             chains,
             scratch: JacobianScratch::default(),
             one: Vec::new(),
@@ -299,10 +310,19 @@ impl PoseProblem<'_> {
 
     /// Position residuals (mm) and, with orientation data, orientation errors (rad).
     pub fn residuals(&self, params: &[f64]) -> (Vec<Vector3<f64>>, Option<Vec<Vector3<f64>>>) {
+        self.residuals_with(params, None)
+    }
+
+    #[allow(clippy::type_complexity)]
+    fn residuals_with(
+        &self,
+        params: &[f64],
+        qsc: Option<&[JointSinCos]>,
+    ) -> (Vec<Vector3<f64>>, Option<Vec<Vector3<f64>>>) {
         let m = self.joints.len();
         let mut pos = Vec::with_capacity(m);
         let mut rot = self.orientation.map(|_| Vec::with_capacity(m));
-        let ev = self.evaluator(params);
+        let ev = self.evaluator_with(params, qsc);
         for i in 0..m {
             let pose = ev.pose(i);
             pos.push(self.measured[i] - pose.t);
@@ -375,6 +395,7 @@ impl PoseProblem<'_> {
 #[derive(Debug, Clone)]
 pub struct RowEvaluator<'a> {
     problem: PoseProblem<'a>,
+    qsc: Option<&'a [JointSinCos]>,
     chains: Vec<PreparedChain>,
     scratch: JacobianScratch,
     one: Vec<f64>,
@@ -391,8 +412,11 @@ impl RowEvaluator<'_> {
     /// Predicted measured pose of row `i` in the device frame ([`PoseProblem::predict_pose`],
     /// to rounding: the chain is applied to the registration).
     pub fn pose(&self, i: usize) -> Pose {
-        self.chain(i)
-            .fk_from(&self.problem.pre, &self.problem.joints[i])
+        self.chain(i).fk_from_table(
+            &self.problem.pre,
+            &self.problem.joints[i],
+            self.qsc.map(|t| &t[i]),
+        )
     }
 
     /// [`PoseProblem::row_jacobian`] of row `i`, computed as the chain's Jacobian rotated into
@@ -468,6 +492,7 @@ impl RowEvaluator<'_> {
         let pose = chain.jacobian_into(
             &problem.pre,
             &problem.joints[i],
+            self.qsc.map(|t| &t[i]),
             orientation,
             out,
             nt,
@@ -481,11 +506,17 @@ impl RowEvaluator<'_> {
 
 impl PoseProblem<'_> {
     /// Calls `f(jacobian_row, residual)` for every weighted row (free columns only).
-    fn for_each_row(&self, params: &[f64], free: &[usize], mut f: impl FnMut(&[f64], f64)) {
+    fn for_each_row(
+        &self,
+        params: &[f64],
+        free: &[usize],
+        qsc: Option<&[JointSinCos]>,
+        mut f: impl FnMut(&[f64], f64),
+    ) {
         let m = self.joints.len();
         let nt = self.n_total();
         let orient = self.orientation.is_some();
-        let mut ev = self.evaluator(params);
+        let mut ev = self.evaluator_with(params, qsc);
         let mut row = Vec::with_capacity(6 * nt);
         let mut line = vec![0.0; free.len()];
         for i in 0..m {
@@ -514,7 +545,7 @@ impl PoseProblem<'_> {
     /// The normal equations `JᵀJ` and `Jᵀb` of the weighted free columns, accumulated block by
     /// block (memory independent of the number of poses).
     pub fn normal_equations(&self, params: &[f64], free: &[usize]) -> (DMatrix<f64>, DVector<f64>) {
-        let (g, jtb, _) = self.normal_equations_and_reduced(params, free, false);
+        let (g, jtb, _) = self.normal_equations_and_reduced(params, free, false, None);
         (g, jtb)
     }
 
@@ -526,6 +557,7 @@ impl PoseProblem<'_> {
         params: &[f64],
         free: &[usize],
         reduced: bool,
+        qsc: Option<&[JointSinCos]>,
     ) -> (
         DMatrix<f64>,
         DVector<f64>,
@@ -552,7 +584,7 @@ impl PoseProblem<'_> {
             g.gemm(1.0, &a, &a.transpose(), 1.0);
             jtb.gemv(1.0, &a, &bb.rows(0, k), 1.0);
         };
-        self.for_each_row(params, free, |row, b| {
+        self.for_each_row(params, free, qsc, |row, b| {
             if let Some(red) = red.as_mut() {
                 red.push(row, b);
             }
@@ -576,7 +608,7 @@ impl PoseProblem<'_> {
     /// (`‖JΔ − b‖² = ‖RΔ − c‖² + const`), by a streaming QR (as [`RowReducer`]).
     pub fn reduced_system(&self, params: &[f64], free: &[usize]) -> (DMatrix<f64>, DVector<f64>) {
         let mut red = BlockReducer::new(free.len());
-        self.for_each_row(params, free, |row, b| red.push(row, b));
+        self.for_each_row(params, free, None, |row, b| red.push(row, b));
         let (r, c, _) = red.finish();
         (r, c)
     }
@@ -621,7 +653,9 @@ pub fn levenberg_marquardt_pose(
     opts: &LmOptions,
 ) -> LmResult {
     let mut params = start.to_vec();
-    let mut res = problem.residuals(&params);
+    // The joints' sines and cosines, once for all passes of this run.
+    let qsc = joint_sin_cos(problem.joints);
+    let mut res = problem.residuals_with(&params, Some(&qsc));
     let mut cost = problem.cost(&res);
     let mut history = vec![IterationStats {
         iteration: 0,
@@ -655,7 +689,7 @@ pub fn levenberg_marquardt_pose(
     let mut g_final: Option<DMatrix<f64>> = None;
     while iterations < opts.max_iterations {
         let (g, jtb_raw, pre_reduced) =
-            problem.normal_equations_and_reduced(&params, free, prev_qr);
+            problem.normal_equations_and_reduced(&params, free, prev_qr, Some(&qsc));
         // Column scaling to unit norm: a change of variables Δ = S Δs that leaves the minimiser
         // of each damped subproblem unchanged when the damping is expressed in original units.
         let scale: Vec<f64> = (0..nf)
@@ -755,7 +789,7 @@ pub fn levenberg_marquardt_pose(
             for (c, &p) in free.iter().enumerate() {
                 trial[p] += step_s[c] * scale[c];
             }
-            let trial_res = problem.residuals(&trial);
+            let trial_res = problem.residuals_with(&trial, Some(&qsc));
             let trial_cost = problem.cost(&trial_res);
             if trial_cost.is_finite() && trial_cost < cost {
                 let rel = (cost - trial_cost) / cost.max(f64::MIN_POSITIVE);

@@ -683,7 +683,8 @@ struct PreparedOp {
     /// `params[param]` with a joint variable (the joint value is added per pose), else
     /// `params[param] + 0.0`: exactly the values [`Model::fk`] applies.
     value: f64,
-    /// `value.sin_cos()` for rotations without a joint variable.
+    /// `value.sin_cos()` for rotations (with a joint variable: of the parameter alone, for
+    /// the angle-addition path).
     sin_cos: (f64, f64),
 }
 
@@ -715,7 +716,7 @@ impl Model {
                     Some(_) => params[op.param],
                     None => params[op.param] + 0.0,
                 };
-                let sin_cos = if op.kind.is_rotation() && op.joint.is_none() {
+                let sin_cos = if op.kind.is_rotation() {
                     value.sin_cos()
                 } else {
                     (0.0, 1.0)
@@ -738,9 +739,22 @@ impl Model {
 
 impl PreparedChain {
     #[inline]
-    fn apply(pose: &mut Pose, op: &PreparedOp, q: &[f64]) {
+    fn apply(pose: &mut Pose, op: &PreparedOp, q: &[f64], qsc: Option<&JointSinCos>) {
         match op.joint {
-            Some(j) => pose.apply(op.kind, op.value + q[j]),
+            Some(j) => match qsc {
+                // sin/cos(p + q) by angle addition from the pose's table.
+                Some(t) if j < 6 && op.kind.is_rotation() => {
+                    let (sq, cq) = t[j];
+                    let (sp, cp) = op.sin_cos;
+                    let sc = (sp * cq + cp * sq, cp * cq - sp * sq);
+                    match op.kind {
+                        OpKind::Rx => rotate_columns_sc(&mut pose.r, 1, 2, sc),
+                        OpKind::Ry => rotate_columns_sc(&mut pose.r, 2, 0, sc),
+                        _ => rotate_columns_sc(&mut pose.r, 0, 1, sc),
+                    }
+                }
+                _ => pose.apply(op.kind, op.value + q[j]),
+            },
             None => match op.kind {
                 OpKind::Rx => rotate_columns_sc(&mut pose.r, 1, 2, op.sin_cos),
                 OpKind::Ry => rotate_columns_sc(&mut pose.r, 2, 0, op.sin_cos),
@@ -758,9 +772,16 @@ impl PreparedChain {
     /// `start · FK(q)`, with the chain applied to `start` (not bit-identical to composing
     /// afterwards: the rounding differs).
     pub fn fk_from(&self, start: &Pose, q: &[f64]) -> Pose {
+        self.fk_from_table(start, q, None)
+    }
+
+    /// [`PreparedChain::fk_from`]; with `qsc` (the sines and cosines of `q`,
+    /// [`joint_sin_cos`]) each joint rotation's sine and cosine come from angle addition
+    /// instead of a `sin_cos` call (equal to rounding).
+    pub fn fk_from_table(&self, start: &Pose, q: &[f64], qsc: Option<&JointSinCos>) -> Pose {
         let mut pose = *start;
         for op in &self.ops {
-            Self::apply(&mut pose, op, q);
+            Self::apply(&mut pose, op, q, qsc);
         }
         pose
     }
@@ -778,16 +799,18 @@ impl PreparedChain {
         let rows = if orientation { 6 } else { 3 };
         out.clear();
         out.resize(rows * n, 0.0);
-        self.jacobian_into(&Pose::identity(), q, orientation, out, n, scratch)
+        self.jacobian_into(&Pose::identity(), q, None, orientation, out, n, scratch)
     }
 
     /// The Jacobian of `start · FK(q)` (columns in `start`'s parent frame) added into `out`
     /// (row-major with row length `stride ≥ n`: `out[r * stride + c]`, zeroed by the caller),
-    /// and the pose `start · FK(q)`.
+    /// and the pose `start · FK(q)`. `qsc` as in [`PreparedChain::fk_from_table`].
+    #[allow(clippy::too_many_arguments)]
     pub fn jacobian_into(
         &self,
         start: &Pose,
         q: &[f64],
+        qsc: Option<&JointSinCos>,
         orientation: bool,
         out: &mut [f64],
         stride: usize,
@@ -804,7 +827,7 @@ impl PreparedChain {
                 origin: tcp.t,
                 rotation: op.kind.is_rotation(),
             });
-            Self::apply(&mut tcp, op, q);
+            Self::apply(&mut tcp, op, q, qsc);
         }
         for (op, f) in self.ops.iter().zip(frames.iter()) {
             let c = op.param;
@@ -826,6 +849,17 @@ impl PreparedChain {
         }
         tcp
     }
+}
+
+/// Sines and cosines of one pose's six joint values, `(sin q_j, cos q_j)`.
+pub type JointSinCos = [(f64, f64); 6];
+
+/// [`JointSinCos`] of every pose (computed once for the many passes of an identification).
+pub fn joint_sin_cos(joints: &[[f64; 6]]) -> Vec<JointSinCos> {
+    joints
+        .iter()
+        .map(|q| std::array::from_fn(|j| q[j].sin_cos()))
+        .collect()
 }
 
 /// [`rotate_columns`] with the sine and cosine given.
