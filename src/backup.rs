@@ -329,6 +329,140 @@ pub struct Task {
     pub name: Option<String>,
     /// `PROGMOD` modules, then `SYSMOD` modules, each sorted by file name.
     pub modules: Vec<PathBuf>,
+    /// What the task drives, for a task of a backup (`None` for module files and folders).
+    pub drive: Option<TaskDrive>,
+}
+
+impl Task {
+    /// `TASK1 (T_ROB1)`, or the folder alone.
+    pub fn label(&self) -> String {
+        match &self.name {
+            Some(n) => format!("{} ({n})", self.folder),
+            None => self.folder.clone(),
+        }
+    }
+
+    /// Whether `key` names this task: its task name (`T_ROB1`) or its folder (`TASK1`),
+    /// ignoring case as RAPID does.
+    pub fn is_named(&self, key: &str) -> bool {
+        self.folder.eq_ignore_ascii_case(key)
+            || self
+                .name
+                .as_deref()
+                .is_some_and(|n| n.eq_ignore_ascii_case(key))
+    }
+}
+
+/// What a task of a backup drives: from `SYSPAR/SYS.cfg` (`CAB_TASKS`: `-MotionTask`,
+/// `-UseMechanicalUnitGroup`) and `SYSPAR/MOC.cfg` (`MECHANICAL_UNIT_GROUP`: `-robot`,
+/// `-mech_unit_1`…). A one-robot system without groups has its one motion task drive the robot.
+#[derive(Debug, Clone, PartialEq)]
+pub enum TaskDrive {
+    /// A motion task that drives this robot.
+    Robot {
+        /// The robot's instance name in MOC.cfg (`ROB_1`).
+        unit: String,
+        /// The mechanical unit group (`rob1`), in a MultiMove system.
+        group: Option<String>,
+        /// The group's other mechanical units (tracks, gantries, positioners).
+        other_units: Vec<String>,
+    },
+    /// Not a motion task (a background task): it moves no robot.
+    NotMotion {
+        /// Where that is said.
+        evidence: String,
+    },
+    /// A motion task whose mechanical unit group holds no robot (a positioner, a track).
+    NoRobot {
+        /// The group's name.
+        group: String,
+    },
+    /// Which robot the task drives could not be read, and why.
+    Unknown {
+        /// Why.
+        why: String,
+    },
+}
+
+/// A task of `SYS.cfg`'s `CAB_TASKS`.
+#[derive(Debug, Clone)]
+struct CabTask {
+    name: String,
+    motion: bool,
+    group: Option<String>,
+    line: usize,
+}
+
+/// What each task folder drives (see [`TaskDrive`]).
+fn task_drive(
+    name: Option<&str>,
+    folders: usize,
+    cab: Option<&[CabTask]>,
+    groups: &[(String, Option<String>, Vec<String>)],
+    robots: &[RobotUnit],
+) -> TaskDrive {
+    let sys = "SYSPAR/SYS.cfg";
+    let only_robot = || match robots {
+        [r] => TaskDrive::Robot {
+            unit: r.name.clone(),
+            group: None,
+            other_units: Vec::new(),
+        },
+        [] => TaskDrive::Unknown {
+            why: "MOC.cfg names no robot".into(),
+        },
+        many => TaskDrive::Unknown {
+            why: format!(
+                "a system of {} robots, and no mechanical unit group names which one this task drives",
+                many.len()
+            ),
+        },
+    };
+    let entry = match (name, cab) {
+        (Some(n), Some(cab)) => cab.iter().find(|c| c.name.eq_ignore_ascii_case(n)),
+        _ => None,
+    };
+    let Some(entry) = entry else {
+        // No word on this task: a backup of one task folder and one robot is that robot's.
+        return if folders == 1 && robots.len() <= 1 {
+            only_robot()
+        } else {
+            TaskDrive::Unknown {
+                why: match name {
+                    None => "backinfo.txt does not name the task folder's task".into(),
+                    Some(n) if cab.is_none() => {
+                        format!("task {n}: no SYSPAR/SYS.cfg with CAB_TASKS to say what it drives")
+                    }
+                    Some(n) => format!("task {n} is not in {sys}'s CAB_TASKS"),
+                },
+            }
+        };
+    };
+    if !entry.motion {
+        return TaskDrive::NotMotion {
+            evidence: format!(
+                "{sys}:{}: task {} has no -MotionTask (a background task)",
+                entry.line, entry.name
+            ),
+        };
+    }
+    let Some(g) = &entry.group else {
+        return only_robot();
+    };
+    match groups.iter().find(|(n, _, _)| n.eq_ignore_ascii_case(g)) {
+        Some((_, Some(robot), units)) => TaskDrive::Robot {
+            unit: robot.clone(),
+            group: Some(g.clone()),
+            other_units: units.clone(),
+        },
+        Some((_, None, _)) => TaskDrive::NoRobot { group: g.clone() },
+        None => TaskDrive::Unknown {
+            why: format!(
+                "{sys}:{}: task {} uses mechanical unit group \"{g}\", which MOC.cfg's MECHANICAL_UNIT_GROUP does not define",
+                entry.line, entry.name
+            ),
+        },
+    }
 }
 
 /// A controller backup.
@@ -412,7 +546,12 @@ pub fn robots_of_moc(
             continue;
         };
         let name = inst.get("name").unwrap_or("?").to_string();
-        for (a, _) in &inst.attributes {
+        // An attribute read here given twice: which one the controller takes is not known.
+        // (Others are not read, and a duplicate among them is not this tool's concern.)
+        for (a, _) in inst.attributes.iter().filter(|(a, _)| {
+            let a = a.to_ascii_lowercase();
+            a == "name" || a.starts_with("use_robot_") || a.starts_with("base_frame_")
+        }) {
             let n = inst
                 .attributes
                 .iter()
@@ -570,6 +709,40 @@ pub fn read(root: &Path) -> Result<Backup, BackupError> {
         .filter(|p| p.is_dir())
         .collect();
     folders.sort();
+    // What each task drives: SYS.cfg's CAB_TASKS and MOC.cfg's mechanical unit groups.
+    let sys_path = root.join("SYSPAR").join("SYS.cfg");
+    let cab: Option<Vec<CabTask>> = if sys_path.is_file() {
+        let sys_file = sys_path.display().to_string();
+        let sys = parse_cfg(&sys_file, &read_text(&sys_path)?)?;
+        Some(
+            sys.instances("CAB_TASKS")
+                .filter_map(|i| {
+                    Some(CabTask {
+                        name: i.get("Name")?.to_string(),
+                        motion: i.has("MotionTask"),
+                        group: i.get("UseMechanicalUnitGroup").map(str::to_string),
+                        line: i.line,
+                    })
+                })
+                .collect(),
+        )
+    } else {
+        None
+    };
+    let groups: Vec<(String, Option<String>, Vec<String>)> = moc
+        .instances("MECHANICAL_UNIT_GROUP")
+        .filter_map(|i| {
+            let units = (1..=6)
+                .filter_map(|k| i.get(&format!("mech_unit_{k}")).map(str::to_string))
+                .collect();
+            Some((
+                i.get("name")?.to_string(),
+                i.get("robot").map(str::to_string),
+                units,
+            ))
+        })
+        .collect();
+    let n_folders = folders.len();
     let mut tasks = Vec::new();
     for f in folders {
         let folder = f
@@ -581,10 +754,12 @@ pub fn read(root: &Path) -> Result<Backup, BackupError> {
             .iter()
             .find(|(f, _)| f.eq_ignore_ascii_case(&folder))
             .map(|(_, n)| n.clone());
+        let drive = task_drive(name.as_deref(), n_folders, cab.as_deref(), &groups, &robots);
         tasks.push(Task {
             folder,
             name,
             modules,
+            drive: Some(drive),
         });
     }
     Ok(Backup {
@@ -608,19 +783,20 @@ pub fn enclosing_backup(file: &Path) -> Option<PathBuf> {
 }
 
 /// Whether a calibration of `calibration_robot` (a preset name, or a model file's `robot`)
-/// may be applied to the programs of backup `b`: [`absolute_accuracy_verdict`], then
-/// [`robot_verdict`]. Returns notes to print (signs that disagree, overrides taken).
+/// may be applied to task `task` of backup `b`: [`absolute_accuracy_verdict`], then
+/// [`task_placement`]. The placement's notes include the signs that disagree and the
+/// overrides taken.
 pub fn check_calibration_fits(
     b: &Backup,
+    task: &Task,
     calibration_robot: &str,
     ignore_absolute_accuracy: bool,
     force_robot: bool,
-) -> Result<Vec<String>, String> {
-    let mut notes: Vec<String> = absolute_accuracy_verdict(b, ignore_absolute_accuracy)?
-        .into_iter()
-        .collect();
-    notes.extend(robot_verdict(b, calibration_robot, force_robot)?);
-    Ok(notes)
+) -> Result<TaskPlacement, String> {
+    let aa = absolute_accuracy_verdict(b, ignore_absolute_accuracy)?;
+    let mut placement = task_placement(b, task, calibration_robot, force_robot)?;
+    placement.notes.splice(0..0, aa);
+    Ok(placement)
 }
 
 /// Refused (the message names the evidence) when ABB's Absolute Accuracy is active: the
@@ -657,79 +833,278 @@ pub fn absolute_accuracy_verdict(
     )))
 }
 
-/// Refused when the backup's robot is another preset than `calibration_robot` (naming both),
-/// when it is a MultiMove system, or when its base frame moves with a track; `force_robot`
-/// turns the first two into notes.
+/// How a task of a backup stands for compensating or checking it with a robot: what
+/// [`task_placement`] finds.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct TaskPlacement {
+    /// Notes to print (overrides taken, what could not be checked).
+    pub notes: Vec<String>,
+    /// World → base of the task's robot, when MOC.cfg sets one (mm).
+    pub base_frame: Option<Pose>,
+    /// Set when the robot's base moves with a track or gantry (`-base_frame_coordinated`):
+    /// why every target a move of the task reaches fails.
+    pub moving_base: Option<String>,
+}
+
+/// What backup `b` says about task `task` driven with `calibration_robot` (a preset name, or a
+/// model file's `robot`): refused (the message names both) when the task's robot is another
+/// preset, unless `force_robot`; refused when the task drives no robot. Gives the robot's base
+/// frame, and marks a base that moves with a track or gantry.
+pub fn task_placement(
+    b: &Backup,
+    task: &Task,
+    calibration_robot: &str,
+    force_robot: bool,
+) -> Result<TaskPlacement, String> {
+    let mut out = TaskPlacement::default();
+    let root = b.root.display();
+    let cal = crate::robots::lookup(calibration_robot)
+        .ok()
+        .map(|m| m.name)
+        .unwrap_or_else(|| calibration_robot.to_string());
+    let unit = match &task.drive {
+        None => return Ok(out),
+        Some(TaskDrive::NotMotion { evidence }) => {
+            return Err(format!(
+                "backup {root}: task {}: {evidence}: it moves no robot, so it has nothing to compensate",
+                task.label()
+            ));
+        }
+        Some(TaskDrive::NoRobot { group }) => {
+            return Err(format!(
+                "backup {root}: task {}: its mechanical unit group \"{group}\" holds no robot (MOC.cfg MECHANICAL_UNIT_GROUP has no -robot): it moves no robot",
+                task.label()
+            ));
+        }
+        Some(TaskDrive::Unknown { why }) => {
+            out.notes.push(format!(
+                "backup {root}: task {}: which robot it drives is not read ({why}): the calibration's robot ({cal}) is not checked against the backup",
+                task.label()
+            ));
+            return Ok(out);
+        }
+        Some(TaskDrive::Robot { unit, .. }) => unit,
+    };
+    let Some(r) = b.robots.iter().find(|r| r.name.eq_ignore_ascii_case(unit)) else {
+        out.notes.push(format!(
+            "backup {root}: task {} drives robot {unit}, which MOC.cfg's ROBOT section does not describe: the calibration's robot ({cal}) is not checked",
+            task.label()
+        ));
+        return Ok(out);
+    };
+    let preset = crate::robots::preset_for_abb_type(&r.robot_type);
+    if !matches!(&preset, Ok(p) if p.preset == cal) {
+        let theirs = match &preset {
+            Ok(p) => format!("preset {}", p.preset),
+            Err(e) => e.to_string(),
+        };
+        let msg = format!(
+            "backup {root}: task {} drives SYSPAR/MOC.cfg:{} robot {} \"{}\" ({theirs}), the calibration is of {cal}",
+            task.label(),
+            r.line,
+            r.name,
+            r.robot_type
+        );
+        if !force_robot {
+            return Err(format!(
+                "{msg}: give a calibration of this robot, or pass --force-robot if they are the same arm"
+            ));
+        }
+        out.notes.push(format!("{msg} (--force-robot)"));
+    }
+    if let Some(unit) = &r.base_frame_coordinated {
+        out.moving_base = Some(format!(
+            "SYSPAR/MOC.cfg:{} robot {}'s base frame is coordinated with mechanical unit \"{unit}\" (a track or gantry): the base moves with the external axes, which a static correction cannot follow; not compensated",
+            r.line, r.name
+        ));
+    }
+    out.base_frame = r.base_frame;
+    Ok(out)
+}
+
+/// The backup (of `backups`) whose tasks include `task`.
+pub fn backup_of<'a>(task: &Task, backups: &'a [Backup]) -> Option<&'a Backup> {
+    task.drive.as_ref()?;
+    backups.iter().find(|b| {
+        b.tasks
+            .iter()
+            .any(|t| t.folder == task.folder && t.modules == task.modules)
+    })
+}
+
+/// The task of backup `b` whose modules include `file`.
+pub fn task_of_file<'a>(b: &'a Backup, file: &Path) -> Option<&'a Task> {
+    let want = std::fs::canonicalize(file).ok()?;
+    b.tasks.iter().find(|t| {
+        t.modules
+            .iter()
+            .any(|m| std::fs::canonicalize(m).is_ok_and(|c| c == want))
+    })
+}
+
+/// A `--calibration [TASK=]FILE` argument: the calibration for one task of a backup (named by
+/// its task name, `T_ROB1`, or its folder, `TASK1`), or for all.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CalibrationSpec {
+    /// The task it is for; `None`: every task of a one-robot program.
+    pub task: Option<String>,
+    /// The calibration file.
+    pub path: PathBuf,
+}
+
+impl std::str::FromStr for CalibrationSpec {
+    type Err = String;
+
+    /// `FILE` or `TASK=FILE`; `TASK` is a RAPID name (a letter, then letters, digits and `_`).
+    /// A file whose name holds `=` is given with a folder: `./a=b.json`.
+    fn from_str(s: &str) -> Result<Self, String> {
+        let (task, path) = match s.split_once('=') {
+            Some((t, p))
+                if t.chars().next().is_some_and(|c| c.is_ascii_alphabetic())
+                    && t.chars().all(|c| c.is_ascii_alphanumeric() || c == '_') =>
+            {
+                (Some(t.to_string()), p)
+            }
+            _ => (None, s),
+        };
+        if path.trim().is_empty() {
+            return Err(format!(
+                "expected FILE or TASK=FILE (a calibration from `rapidfix calibrate`), got '{s}'"
+            ));
+        }
+        Ok(CalibrationSpec {
+            task,
+            path: PathBuf::from(path),
+        })
+    }
+}
+
+/// Checks `--calibration` arguments against the tasks: at most one without a task, every
+/// `TASK=` naming one task of `tasks` and no task named twice. A usage error otherwise, listing
+/// the tasks.
+pub fn check_calibration_specs(tasks: &[Task], specs: &[CalibrationSpec]) -> Result<(), String> {
+    let list = || {
+        let v: Vec<String> = tasks
+            .iter()
+            .filter(|t| t.drive.is_some())
+            .map(Task::label)
+            .collect();
+        if v.is_empty() {
+            "none: the paths are not a controller backup".to_string()
+        } else {
+            v.join(", ")
+        }
+    };
+    if specs.iter().filter(|s| s.task.is_none()).count() > 1 {
+        return Err(
+            "--calibration FILE is given more than once without a task: give one, or TASK=FILE per task of a MultiMove backup"
+                .into(),
+        );
+    }
+    let mut seen: Vec<&str> = Vec::new();
+    for s in specs {
+        let Some(key) = &s.task else { continue };
+        let hits: Vec<&Task> = tasks
+            .iter()
+            .filter(|t| t.drive.is_some() && t.is_named(key))
+            .collect();
+        match hits.as_slice() {
+            [] => {
+                return Err(format!(
+                    "--calibration {key}={}: no task {key} (the backup's tasks: {})",
+                    s.path.display(),
+                    list()
+                ));
+            }
+            [t] => {
+                let label = t.label();
+                if seen.contains(&t.folder.as_str()) {
+                    return Err(format!(
+                        "--calibration: task {label} is given two calibrations: give one"
+                    ));
+                }
+                seen.push(&t.folder);
+            }
+            _ => {
+                return Err(format!(
+                    "--calibration {key}=…: names several tasks; use the task folder (TASK1 …)"
+                ));
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Which of `specs` task `task` (of backup `backup`, if any) is compensated with, or why it
+/// is left alone (`Ok(Err(reason))`). A calibration without a task applies to a one-robot
+/// program; in a MultiMove backup every task needs its own (`Err`, a usage error).
+pub fn calibration_for(
+    task: &Task,
+    backup: Option<&Backup>,
+    specs: &[CalibrationSpec],
+) -> Result<Result<usize, String>, String> {
+    if let Some(i) = specs
+        .iter()
+        .position(|s| s.task.as_deref().is_some_and(|k| task.is_named(k)))
+    {
+        return Ok(Ok(i));
+    }
+    let moves_no_robot = match &task.drive {
+        Some(TaskDrive::NotMotion { evidence }) => Some(evidence.clone()),
+        Some(TaskDrive::NoRobot { group }) => Some(format!(
+            "its mechanical unit group \"{group}\" holds no robot"
+        )),
+        _ => None,
+    };
+    if let Some(why) = moves_no_robot {
+        return Ok(Err(format!("{why}: it moves no robot; left alone")));
+    }
+    let Some(bare) = specs.iter().position(|s| s.task.is_none()) else {
+        return Ok(Err(format!(
+            "no calibration given for it (--calibration {}=FILE): left alone",
+            task.name.as_deref().unwrap_or(&task.folder)
+        )));
+    };
+    if let Some(b) = backup
+        && b.robots.len() > 1
+    {
+        let tasks: Vec<String> = b
+            .tasks
+            .iter()
+            .filter(|t| matches!(t.drive, Some(TaskDrive::Robot { .. })))
+            .map(Task::label)
+            .collect();
+        return Err(format!(
+            "--calibration {}: backup {} is a MultiMove system of {} robots: give each task its own robot's calibration as --calibration TASK=FILE (its motion tasks: {})",
+            specs[bare].path.display(),
+            b.root.display(),
+            b.robots.len(),
+            tasks.join(", ")
+        ));
+    }
+    Ok(Ok(bare))
+}
+
+/// Refused when the backup's robot is another preset than `calibration_robot` (naming both)
+/// for any task that drives a robot, unless `force_robot`. Returns the notes.
 pub fn robot_verdict(
     b: &Backup,
     calibration_robot: &str,
     force_robot: bool,
 ) -> Result<Vec<String>, String> {
     let mut notes = Vec::new();
-    let root = b.root.display();
-    let cal = crate::robots::lookup(calibration_robot)
-        .ok()
-        .map(|m| m.name)
-        .unwrap_or_else(|| calibration_robot.to_string());
-    match b.robots.as_slice() {
-        [] => notes.push(format!(
-            "backup {root}: MOC.cfg names no robot: the calibration's robot ({cal}) is not checked"
-        )),
-        [r] => {
-            let preset = crate::robots::preset_for_abb_type(&r.robot_type);
-            let same = matches!(&preset, Ok(p) if p.preset == cal);
-            if !same {
-                let theirs = match &preset {
-                    Ok(p) => format!("preset {}", p.preset),
-                    Err(e) => e.to_string(),
-                };
-                let msg = format!(
-                    "backup {root}: SYSPAR/MOC.cfg:{} robot {} is \"{}\" ({theirs}), the calibration is of {cal}",
-                    r.line, r.name, r.robot_type
-                );
-                if !force_robot {
-                    return Err(format!(
-                        "{msg}: give a calibration of this robot, or pass --force-robot if they are the same arm"
-                    ));
-                }
-                notes.push(format!("{msg} (--force-robot)"));
-            }
-        }
-        many => {
-            let names: Vec<String> = many
-                .iter()
-                .map(|r| format!("{} \"{}\"", r.name, r.robot_type))
-                .collect();
-            let msg = format!(
-                "backup {root}: a MultiMove system with {} robots ({}): which task drives which robot is not read",
-                many.len(),
-                names.join(", ")
-            );
-            if !force_robot {
-                return Err(format!(
-                    "{msg}; pass --force-robot to apply the calibration of {cal} to the given modules"
-                ));
-            }
-            notes.push(format!("{msg} (--force-robot)"));
-        }
+    if b.robots.is_empty() {
+        notes.push(format!(
+            "backup {}: MOC.cfg names no robot: the calibration's robot ({calibration_robot}) is not checked",
+            b.root.display()
+        ));
     }
-    for r in &b.robots {
-        if let Some(unit) = &r.base_frame_coordinated {
-            return Err(format!(
-                "backup {root}: SYSPAR/MOC.cfg:{} robot {}'s base frame is coordinated with mechanical unit \"{unit}\" (a track or gantry): the base moves with the external axes, and its targets cannot be compensated statically",
-                r.line, r.name
-            ));
+    for t in &b.tasks {
+        if matches!(t.drive, Some(TaskDrive::Robot { .. })) {
+            notes.extend(task_placement(b, t, calibration_robot, force_robot)?.notes);
         }
     }
     Ok(notes)
-}
-
-/// The world → base transform of a one-robot backup (MOC.cfg's base frame), if it sets one.
-pub fn base_frame(b: &Backup) -> Option<Pose> {
-    match b.robots.as_slice() {
-        [r] => r.base_frame,
-        _ => None,
-    }
 }
 
 /// The RAPID files of a task folder (`PROGMOD/`, `SYSMOD/`, or the folder's own module files).
@@ -805,6 +1180,7 @@ pub fn tasks_of_paths(paths: &[PathBuf]) -> Result<(Vec<Task>, Vec<Backup>), Bac
                     folder: p.display().to_string(),
                     name: None,
                     modules,
+                    drive: None,
                 });
             }
         } else {
@@ -821,6 +1197,7 @@ pub fn tasks_of_paths(paths: &[PathBuf]) -> Result<(Vec<Task>, Vec<Backup>), Bac
                 folder: "files".into(),
                 name: None,
                 modules: loose,
+                drive: None,
             },
         );
     }

@@ -42,6 +42,8 @@ pub struct CheckOptions {
     pub default_tool: Option<String>,
     /// Work object for such targets.
     pub default_wobj: Option<String>,
+    /// See [`ProgramOptions::moving_base`].
+    pub moving_base: Option<String>,
 }
 
 impl Default for CheckOptions {
@@ -53,6 +55,7 @@ impl Default for CheckOptions {
             base_frame: Pose::identity(),
             default_tool: None,
             default_wobj: None,
+            moving_base: None,
         }
     }
 }
@@ -165,6 +168,7 @@ pub fn check_program(
             ExternalAxes::FixedBase
         },
         base_frame: opts.base_frame,
+        moving_base: opts.moving_base.clone(),
         ..ProgramOptions::default()
     };
     let limits = *comp.ik().limits_rad();

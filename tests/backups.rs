@@ -214,7 +214,7 @@ fn synthetic_backup(root: &std::path::Path, robot_extra: &str, module: &str) -> 
 }
 
 #[test]
-fn a_backups_base_frame_is_applied_and_a_coordinated_one_refused() {
+fn a_backups_base_frame_is_applied_and_a_coordinated_one_fails_its_targets() {
     let tmp = tempfile::tempdir().unwrap();
     // The calibration pose of an IRB 140 hung from the ceiling 2 m up (base turned half a turn
     // about x): in the world it is at (515, 0, 1288) pointing up.
@@ -249,18 +249,19 @@ fn a_backups_base_frame_is_applied_and_a_coordinated_one_refused() {
     // … and is with it.
     let (code, out, err) = run(&loose, &["--base-frame", "0,0,2000,0,1,0,0"]);
     assert_eq!(code, 0, "{out}{err}");
-    // A base frame coordinated with a track: refused, naming the unit.
+    // A base frame coordinated with a track: the target fails, naming the unit and the line.
     let m = synthetic_backup(
         &tmp.path().join("track"),
         "\\\n      -base_frame_coordinated \"TRACK_1\"",
         module,
     );
-    let (code, _, err) = run(&m, &[]);
-    assert_eq!(code, 1, "{err}");
+    let (code, out, err) = run(&m, &[]);
+    assert_eq!(code, 3, "{err}");
     assert!(
-        err.contains("coordinated with mechanical unit \"TRACK_1\""),
+        err.contains("Cell.mod:2:23: pA: SYSPAR/MOC.cfg:5 robot ROB_1's base frame is coordinated with mechanical unit \"TRACK_1\""),
         "{err}"
     );
+    assert!(out.contains("compensated and verified: 0"), "{out}");
 }
 
 /// Every file below `root`, relative, sorted, with its bytes.

@@ -41,6 +41,9 @@ pub struct ProgramOptions {
     /// targets and work objects given in world are taken as `base⁻¹ · uframe · oframe ·
     /// target`. Identity for a robot whose base is the world frame.
     pub base_frame: Pose,
+    /// Set when the robot's base moves with a track or gantry (MOC.cfg
+    /// `-base_frame_coordinated`): every target a move reaches fails, with this reason.
+    pub moving_base: Option<String>,
 }
 
 impl Default for ProgramOptions {
@@ -52,6 +55,7 @@ impl Default for ProgramOptions {
             singularity: SingularityThresholds::default(),
             external_axes: ExternalAxes::Refuse,
             base_frame: Pose::identity(),
+            moving_base: None,
         }
     }
 }
@@ -640,6 +644,9 @@ pub(crate) fn resolve(
     }
     r.tool = Some(tool_name.clone());
     r.wobj = Some(wobj_name.clone().unwrap_or_else(|| "wobj0".into()));
+    if let Some(why) = &opts.moving_base {
+        return Err((Status::Failed, why.clone()));
+    }
     let tool = frames.tool(&tool_name).map_err(|e| (Status::Failed, e))?;
     // Work-object frames are in the world; the robot's base may sit elsewhere in it.
     let wobj = opts.base_frame.inverse().compose(

@@ -25,9 +25,10 @@ pub struct CheckArgs {
     #[arg(long)]
     model: Option<PathBuf>,
     /// Check against a calibration: the nominal robot for the controller, and the predicted
-    /// error of every target before compensation.
-    #[arg(long)]
-    calibration: Option<PathBuf>,
+    /// error of every target before compensation. In a MultiMove backup one per task,
+    /// `--calibration T_ROB1=FILE` (as `compensate` takes them).
+    #[arg(long, value_name = "[TASK=]FILE")]
+    calibration: Vec<rapidfix::backup::CalibrationSpec>,
     /// Further modules declaring tooldata/wobjdata (read, not checked).
     #[arg(long = "with", value_name = "FILE", num_args = 1..)]
     with: Vec<PathBuf>,
@@ -78,57 +79,43 @@ fn singularity_margin(s: &str) -> Result<SingularityThresholds, String> {
 
 /// Runs `rapidfix check`; exit 3 when a target fails.
 pub fn run(a: &CheckArgs) -> Result<u8> {
-    let (model, params, calibrated) = if let Some(name) = &a.robot {
-        let m = load_model(name).context("--robot")?;
-        let p = m.nominal.clone();
-        (m, p, false)
+    // One nominal robot for every task (--robot, --model), or each task's calibration.
+    let nominal = if let Some(name) = &a.robot {
+        Some(load_model(name).context("--robot")?)
     } else if let Some(path) = &a.model {
-        let m = load_model(&path.display().to_string())?;
-        let p = m.nominal.clone();
-        (m, p, false)
+        Some(load_model(&path.display().to_string())?)
     } else {
-        let path = a
-            .calibration
-            .as_ref()
-            .expect("clap requires one of the three");
-        let loaded = model_file::load(path)?;
-        let params = loaded.parameters.clone().with_context(|| {
-            format!(
-                "{}: key 'parameters' is missing: give a calibration written by `rapidfix calibrate` (or --model for a model file)",
-                path.display()
-            )
-        })?;
-        (loaded.model, params, true)
+        None
     };
-    let comp = Compensator::new(
-        &model,
-        &params,
-        ProgramFrame::Base,
-        CompensationOptions::default(),
-    )
-    .context(
-        "the robot model cannot be used for checking (it needs the closed-form ABB inverse)",
-    )?;
+    let checker = |model: &rapidfix::kinematics::Model, params: &[f64]| -> Result<Compensator> {
+        Compensator::new(
+            model,
+            params,
+            ProgramFrame::Base,
+            CompensationOptions::default(),
+        )
+        .context(
+            "the robot model cannot be used for checking (it needs the closed-form ABB inverse)",
+        )
+    };
+    let shared = match &nominal {
+        Some(m) => Some((m.name.clone(), checker(m, &m.nominal)?)),
+        None => None,
+    };
     let (tasks, backups) = rapidfix::backup::tasks_of_paths(&a.programs)?;
+    rapidfix::backup::check_calibration_specs(&tasks, &a.calibration)
+        .map_err(|e| anyhow::Error::new(crate::common::UsageError(e)))?;
     // What a backup says about the robot: another robot is an error; Absolute Accuracy is a
     // failure of the verdict (compensating would double the controller's own correction).
     let mut backup_failures = Vec::new();
-    // Each backup's own base frame, for its tasks.
-    let mut backup_bases = Vec::new();
     for b in &backups {
-        for n in rapidfix::backup::robot_verdict(b, &model.name, a.placement.force_robot)
-            .map_err(anyhow::Error::msg)?
-        {
-            eprintln!("rapidfix: note: {n}");
-        }
         match rapidfix::backup::absolute_accuracy_verdict(b, a.placement.ignore_absolute_accuracy) {
             Ok(Some(n)) => eprintln!("rapidfix: note: {n}"),
             Ok(None) => {}
             Err(e) => backup_failures.push(e),
         }
-        backup_bases.push((b.root.clone(), rapidfix::backup::base_frame(b)));
     }
-    let opts = CheckOptions {
+    let base = CheckOptions {
         strict: a.strict,
         singularity: a.singularity_margin,
         external_axes: a.placement.external_axes(),
@@ -138,17 +125,67 @@ pub fn run(a: &CheckArgs) -> Result<u8> {
             .unwrap_or_else(rapidfix::kinematics::Pose::identity),
         default_tool: a.tool.clone(),
         default_wobj: a.wobj.clone(),
+        moving_base: None,
     };
+    let mut loaded: Vec<Option<(String, Compensator)>> =
+        a.calibration.iter().map(|_| None).collect();
     let mut reports = Vec::new();
+    let mut any_calibrated = false;
     for task in &tasks {
-        // A task of a backup has that backup's base frame (unless --base-frame is given).
-        let mut opts = opts.clone();
-        if a.placement.base_frame.is_none()
-            && let Some((_, Some(base))) = backup_bases
-                .iter()
-                .find(|(root, _)| task.modules.first().is_some_and(|m| m.starts_with(root)))
-        {
-            opts.base_frame = *base;
+        let b = rapidfix::backup::backup_of(task, &backups);
+        let (robot, comp, calibrated) = match &shared {
+            Some((name, comp)) => {
+                if matches!(
+                    task.drive,
+                    Some(
+                        rapidfix::backup::TaskDrive::NotMotion { .. }
+                            | rapidfix::backup::TaskDrive::NoRobot { .. }
+                    )
+                ) {
+                    eprintln!(
+                        "rapidfix: note: task {}: it moves no robot: not checked",
+                        task.label()
+                    );
+                    continue;
+                }
+                (name.clone(), comp, false)
+            }
+            None => {
+                let specs = &a.calibration;
+                let i = match rapidfix::backup::calibration_for(task, b, specs)
+                    .map_err(|e| anyhow::Error::new(crate::common::UsageError(e)))?
+                {
+                    Ok(i) => i,
+                    Err(why) => {
+                        eprintln!("rapidfix: note: task {}: {why}: not checked", task.label());
+                        continue;
+                    }
+                };
+                if loaded[i].is_none() {
+                    let cal = model_file::CalibrationFile::load(&specs[i].path)?;
+                    let c = checker(&cal.model, &cal.parameters)?;
+                    loaded[i] = Some((cal.model.name.clone(), c));
+                }
+                let (name, comp) = loaded[i].as_ref().expect("loaded above");
+                any_calibrated = true;
+                (name.clone(), comp, true)
+            }
+        };
+        let mut opts = base.clone();
+        if let Some(b) = b {
+            let placement =
+                rapidfix::backup::task_placement(b, task, &robot, a.placement.force_robot)
+                    .map_err(anyhow::Error::msg)?;
+            for n in &placement.notes {
+                eprintln!("rapidfix: note: {n}");
+            }
+            // A task of a backup has its robot's base frame (unless --base-frame is given).
+            if a.placement.base_frame.is_none()
+                && let Some(base) = placement.base_frame
+            {
+                opts.base_frame = base;
+            }
+            opts.moving_base = placement.moving_base;
         }
         // One task: moves in any module reach targets declared in another.
         let mut modules = Vec::new();
@@ -163,12 +200,21 @@ pub fn run(a: &CheckArgs) -> Result<u8> {
             reports.push(check_program(
                 &modules[k],
                 &modules,
-                &comp,
+                comp,
                 calibrated,
                 &opts,
             ));
         }
     }
+    let model_name = match &shared {
+        Some((n, _)) => n.clone(),
+        None => {
+            let mut names: Vec<String> = loaded.iter().flatten().map(|(n, _)| n.clone()).collect();
+            names.dedup();
+            names.join(", ")
+        }
+    };
+    let (model, calibrated) = (model_name, any_calibrated);
     let mut total = CheckSummary::default();
     for r in &reports {
         let s = r.summary();
@@ -178,9 +224,9 @@ pub fn run(a: &CheckArgs) -> Result<u8> {
         total.confdata_misfits += s.confdata_misfits;
     }
     let text = if a.json {
-        json_lines(&reports, &total, &model.name)?
+        json_lines(&reports, &total, &model)?
     } else {
-        table(&reports, &total, &model.name, calibrated)
+        table(&reports, &total, &model, calibrated)
     };
     emit(&text)?;
     for f in &backup_failures {

@@ -27,9 +27,11 @@ pub struct CompensateArgs {
     /// The RAPID module to correct (.mod, .prg, .sys). It is never overwritten unless
     /// --in-place is given.
     pub(crate) program: PathBuf,
-    /// Calibration JSON from `rapidfix calibrate` (default: ./calibration.json).
-    #[arg(long)]
-    pub(crate) calibration: Option<PathBuf>,
+    /// Calibration JSON from `rapidfix calibrate` (default: ./calibration.json). In a MultiMove
+    /// backup give one per task, `--calibration T_ROB1=rob1.json --calibration T_ROB2=…` (the
+    /// task name or its folder, TASK1); a task without one is reported and left alone.
+    #[arg(long, value_name = "[TASK=]FILE")]
+    pub(crate) calibration: Vec<rapidfix::backup::CalibrationSpec>,
     /// Output module (default: <stem>.compensated.<ext> next to the input).
     #[arg(short, long)]
     pub(crate) output: Option<PathBuf>,
@@ -153,24 +155,45 @@ fn default_output(input: &Path) -> PathBuf {
     input.with_file_name(name)
 }
 
-/// What a controller backup says against compensating its programs with a calibration of
-/// `robot` (refusals as errors, notes printed); its base frame, when it sets one.
+/// What a controller backup says against compensating task `task` with a calibration of
+/// `robot` (refusals as errors, notes printed): the robot's base frame and whether it moves.
 pub(crate) fn backup_verdict(
     a: &CompensateArgs,
     b: &rapidfix::backup::Backup,
+    task: &rapidfix::backup::Task,
     robot: &str,
-) -> Result<Option<rapidfix::kinematics::Pose>> {
-    let notes = rapidfix::backup::check_calibration_fits(
+) -> Result<rapidfix::backup::TaskPlacement> {
+    let placement = rapidfix::backup::check_calibration_fits(
         b,
+        task,
         robot,
         a.placement.ignore_absolute_accuracy,
         a.placement.force_robot,
     )
     .map_err(anyhow::Error::msg)?;
-    for n in notes {
+    for n in &placement.notes {
         eprintln!("rapidfix: note: {n}");
     }
-    Ok(rapidfix::backup::base_frame(b))
+    Ok(placement)
+}
+
+/// The calibration files of `--calibration` (./calibration.json when none is given).
+pub(crate) fn calibration_specs(
+    a: &CompensateArgs,
+) -> Result<Vec<rapidfix::backup::CalibrationSpec>> {
+    if !a.calibration.is_empty() {
+        return Ok(a.calibration.clone());
+    }
+    let p = PathBuf::from("calibration.json");
+    if !p.exists() {
+        bail!(
+            "no --calibration given and no ./calibration.json: run `rapidfix calibrate --measurements meas.csv` first (or `rapidfix calibrate` for the simulated default)"
+        );
+    }
+    Ok(vec![rapidfix::backup::CalibrationSpec {
+        task: None,
+        path: p,
+    }])
 }
 
 /// The compensator and the uncertainty propagation of a calibration, with the flags' settings.
@@ -212,11 +235,11 @@ pub(crate) fn compensator(
     Ok((comp, uncertainty))
 }
 
-/// The per-target settings of the flags; `backup_base` is a backup's base frame, used when
-/// `--base-frame` is not given.
+/// The per-target settings of the flags; `placement` is what a backup says about the task's
+/// robot (its base frame is used when `--base-frame` is not given).
 pub(crate) fn program_options(
     a: &CompensateArgs,
-    backup_base: Option<rapidfix::kinematics::Pose>,
+    placement: &rapidfix::backup::TaskPlacement,
 ) -> ProgramOptions {
     ProgramOptions {
         default_tool: a.tool.clone(),
@@ -226,8 +249,9 @@ pub(crate) fn program_options(
         base_frame: a
             .placement
             .base_frame
-            .or(backup_base)
+            .or(placement.base_frame)
             .unwrap_or_else(rapidfix::kinematics::Pose::identity),
+        moving_base: placement.moving_base.clone(),
         ..Default::default()
     }
 }
@@ -259,33 +283,72 @@ pub(crate) fn marked(
 
 /// Runs `rapidfix compensate`; returns the process exit code (0, or 3 when targets failed).
 pub fn run(a: &CompensateArgs) -> Result<u8> {
-    let cal_path = match &a.calibration {
-        Some(p) => p.clone(),
-        None => {
-            let p = PathBuf::from("calibration.json");
-            if !p.exists() {
-                bail!(
-                    "no --calibration given and no ./calibration.json: run `rapidfix calibrate --measurements meas.csv` first (or `rapidfix calibrate` for the simulated default)"
-                );
-            }
-            p
-        }
-    };
-    let calibration = model_file::CalibrationFile::load(&cal_path)?;
     if a.program.is_dir() {
-        return crate::compensate_tree::run(a, &calibration, &cal_path);
+        return crate::compensate_tree::run(a);
     }
     if a.out_dir.is_some() {
         crate::common::usage!(
             "--out-dir takes a task folder or a controller backup as PROGRAM; for one module use -o"
         );
     }
+    let specs = calibration_specs(a)?;
+    // A module of a controller backup: its task says which calibration, and what the backup
+    // says about the robot comes first.
+    let backup = match rapidfix::backup::enclosing_backup(&a.program) {
+        Some(root) => Some(rapidfix::backup::read(&root)?),
+        None => None,
+    };
+    let task = backup
+        .as_ref()
+        .and_then(|b| rapidfix::backup::task_of_file(b, &a.program));
+    let spec = match (&backup, task) {
+        (Some(b), Some(t)) => {
+            rapidfix::backup::check_calibration_specs(&b.tasks, &specs)
+                .map_err(|e| anyhow::Error::new(crate::common::UsageError(e)))?;
+            match rapidfix::backup::calibration_for(t, Some(b), &specs)
+                .map_err(|e| anyhow::Error::new(crate::common::UsageError(e)))?
+            {
+                Ok(i) => &specs[i],
+                Err(why) => bail!("{}: task {}: {why}", a.program.display(), t.label()),
+            }
+        }
+        _ => match specs.as_slice() {
+            [s] if s.task.is_none() => s,
+            [s] => crate::common::usage!(
+                "--calibration {}=…: a task is named only for modules of a controller backup (RAPID/TASKn/…); {} is not one: give --calibration FILE",
+                s.task.as_deref().unwrap_or(""),
+                a.program.display()
+            ),
+            _ => crate::common::usage!(
+                "{}: one module is compensated with one calibration: give --calibration once",
+                a.program.display()
+            ),
+        },
+    };
+    let cal_path = spec.path.clone();
+    let calibration = model_file::CalibrationFile::load(&cal_path)?;
     let model = calibration.model.clone();
-    // A module of a controller backup: what the backup says about the robot comes first.
-    let mut backup_base = None;
-    if let Some(root) = rapidfix::backup::enclosing_backup(&a.program) {
-        backup_base = backup_verdict(a, &rapidfix::backup::read(&root)?, &model.name)?;
-    }
+    let placement = match (&backup, task) {
+        (Some(b), Some(t)) => backup_verdict(a, b, t, &model.name)?,
+        (Some(b), None) => {
+            // A HOME module, or one outside the task folders: the one robot's task.
+            let robot_tasks: Vec<&rapidfix::backup::Task> = b
+                .tasks
+                .iter()
+                .filter(|t| matches!(t.drive, Some(rapidfix::backup::TaskDrive::Robot { .. })))
+                .collect();
+            match robot_tasks.as_slice() {
+                [t] => backup_verdict(a, b, t, &model.name)?,
+                _ => bail!(
+                    "{}: lies in backup {} but in none of its tasks, and the backup has {} robot tasks: which robot runs it is not known; compensate it outside the backup with --base-frame as needed",
+                    a.program.display(),
+                    b.root.display(),
+                    robot_tasks.len()
+                ),
+            }
+        }
+        (None, _) => rapidfix::backup::TaskPlacement::default(),
+    };
 
     // Output path checks before any work.
     let output = if a.in_place {
@@ -344,7 +407,7 @@ pub fn run(a: &CompensateArgs) -> Result<u8> {
     let program = modules.remove(0);
     let context = modules;
     let (comp, uncertainty) = compensator(a, &calibration, &cal_path)?;
-    let opts = program_options(a, backup_base);
+    let opts = program_options(a, &placement);
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(a.jobs.unwrap_or(0))
         .build()

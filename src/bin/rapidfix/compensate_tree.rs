@@ -1,8 +1,10 @@
 //! `rapidfix compensate FOLDER --out-dir DIR`: a task folder or a controller backup compensated
 //! as whole programs and written back as a whole tree.
 
+use crate::common::UsageError;
 use crate::compensate::{
-    CompensateArgs, backup_verdict, compensator, marked, print_text, program_options,
+    CompensateArgs, backup_verdict, calibration_specs, compensator, marked, print_text,
+    program_options,
 };
 use anyhow::{Context, Result, bail};
 use rapidfix::compensation::program::{ProgramReport, compensate_program};
@@ -34,12 +36,15 @@ fn files_below(root: &Path) -> Result<Vec<PathBuf>> {
     Ok(out)
 }
 
+/// A calibration read for the tasks that use it.
+struct Loaded {
+    robot: String,
+    comp: rapidfix::compensation::Compensator,
+    uncertainty: Option<rapidfix::compensation::uncertainty::Uncertainty>,
+}
+
 /// Runs the tree mode of `rapidfix compensate` (PROGRAM is a folder).
-pub fn run(
-    a: &CompensateArgs,
-    calibration: &model_file::CalibrationFile,
-    cal_path: &Path,
-) -> Result<u8> {
+pub fn run(a: &CompensateArgs) -> Result<u8> {
     let root = &a.program;
     let Some(out_dir) = &a.out_dir else {
         crate::common::usage!(
@@ -75,20 +80,51 @@ pub fn run(
         );
     }
     let (tasks, backups) = backup::tasks_of_paths(std::slice::from_ref(root))?;
-    let model = &calibration.model;
-    let mut backup_base = None;
-    for b in &backups {
-        backup_base = backup_verdict(a, b, &model.name)?;
-    }
-    let (comp, uncertainty) = compensator(a, calibration, cal_path)?;
-    let opts = program_options(a, backup_base);
+    let specs = calibration_specs(a)?;
+    backup::check_calibration_specs(&tasks, &specs)
+        .map_err(|e| anyhow::Error::new(UsageError(e)))?;
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(a.jobs.unwrap_or(0))
         .build()
         .context("cannot start the worker threads")?;
-    // Compensate every module of every task, with the task's other modules as context.
-    let mut results: Vec<(PathBuf, rapid::Program, ProgramReport)> = Vec::new();
+    // Each calibration is read once, when a task first needs it.
+    let mut loaded: Vec<Option<Loaded>> = specs.iter().map(|_| None).collect();
+    // Compensate every module of every task with its calibration, the task's other modules as
+    // context; a task without a calibration is left alone (its files are copied).
+    let mut results: Vec<(PathBuf, rapid::Program, ProgramReport, usize)> = Vec::new();
+    let mut left_alone: Vec<String> = Vec::new();
     for task in &tasks {
+        let b = backup::backup_of(task, &backups);
+        let i = match backup::calibration_for(task, b, &specs)
+            .map_err(|e| anyhow::Error::new(UsageError(e)))?
+        {
+            Ok(i) => i,
+            Err(why) => {
+                if !task.modules.is_empty() {
+                    left_alone.push(format!(
+                        "task {} ({} modules): {why}",
+                        task.label(),
+                        task.modules.len()
+                    ));
+                }
+                continue;
+            }
+        };
+        if loaded[i].is_none() {
+            let calibration = model_file::CalibrationFile::load(&specs[i].path)?;
+            let (comp, uncertainty) = compensator(a, &calibration, &specs[i].path)?;
+            loaded[i] = Some(Loaded {
+                robot: calibration.model.name.clone(),
+                comp,
+                uncertainty,
+            });
+        }
+        let l = loaded[i].as_ref().expect("loaded above");
+        let placement = match b {
+            Some(b) => backup_verdict(a, b, task, &l.robot)?,
+            None => backup::TaskPlacement::default(),
+        };
+        let opts = program_options(a, &placement);
         let mut modules = Vec::new();
         for p in task.modules.iter().chain(&a.with) {
             let m = rapid::read_module(p)?;
@@ -108,20 +144,33 @@ pub fn run(
         let reports: Vec<ProgramReport> = (0..task.modules.len())
             .map(|k| {
                 pool.install(|| {
-                    compensate_program(&modules[k], &modules, &comp, uncertainty.as_ref(), &opts)
+                    compensate_program(
+                        &modules[k],
+                        &modules,
+                        &l.comp,
+                        l.uncertainty.as_ref(),
+                        &opts,
+                    )
                 })
             })
             .collect();
         for ((path, program), report) in task.modules.iter().zip(modules).zip(reports) {
-            results.push((path.clone(), program, report));
+            results.push((path.clone(), program, report, i));
         }
     }
-    let failed: usize = results.iter().map(|(_, _, r)| r.summary().failed).sum();
+    if results.is_empty() {
+        bail!(
+            "{}: no task was compensated:\n  {}",
+            root.display(),
+            left_alone.join("\n  ")
+        );
+    }
+    let failed: usize = results.iter().map(|(_, _, r, _)| r.summary().failed).sum();
     let write = !a.dry_run && (failed == 0 || a.allow_partial);
     let mut changed: HashMap<PathBuf, Vec<u8>> = HashMap::new();
     if write {
-        for (path, program, report) in &results {
-            let bytes = marked(a, cal_path, path, program, report)?;
+        for (path, program, report, i) in &results {
+            let bytes = marked(a, &specs[*i].path, path, program, report)?;
             if bytes != program.source() {
                 changed.insert(std::fs::canonicalize(path)?, bytes);
             }
@@ -161,7 +210,7 @@ pub fn run(
         }
     }
     let mut out = String::new();
-    for (path, _, report) in &results {
+    for (path, _, report, _) in &results {
         let dest = write.then(|| {
             out_dir.join(
                 std::fs::canonicalize(path)
@@ -178,6 +227,9 @@ pub fn run(
             a.dry_run,
             a.allow_partial,
         );
+    }
+    for l in &left_alone {
+        out.push_str(&format!("{l}\n"));
     }
     if write {
         out.push_str(&format!(
