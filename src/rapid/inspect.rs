@@ -287,3 +287,56 @@ pub fn table(program: &Program) -> String {
     }
     out
 }
+
+/// One line on a module for a whole program's summary: its robtargets (and how many moves
+/// reach), the tools and work objects its moves use, the targets with connected external axes
+/// and those modified at run time.
+pub fn summary_line(program: &Program) -> String {
+    let targets = program.robtargets();
+    let moved = targets
+        .iter()
+        .filter(|t| t.usages.iter().any(|u| u.role.is_motion()))
+        .count();
+    let mut tools: Vec<&str> = Vec::new();
+    let mut wobjs: Vec<&str> = Vec::new();
+    for u in targets.iter().flat_map(|t| &t.usages) {
+        if let Some(t) = u.tool.as_deref()
+            && !tools.contains(&t)
+        {
+            tools.push(t);
+        }
+        let w = u.wobj.as_deref().unwrap_or("wobj0");
+        if u.tool.is_some() && !wobjs.contains(&w) {
+            wobjs.push(w);
+        }
+    }
+    tools.sort_unstable();
+    wobjs.sort_unstable();
+    let eax = targets
+        .iter()
+        .filter(|t| {
+            t.extax
+                .iter()
+                .any(|n| n.value.abs() < crate::compensation::program::EXTAX_NOT_CONNECTED)
+        })
+        .count();
+    let changed = targets.iter().filter(|t| !t.changes.is_empty()).count();
+    let list = |v: &[&str]| {
+        if v.is_empty() {
+            "-".to_string()
+        } else {
+            v.join(" ")
+        }
+    };
+    let name = std::path::Path::new(program.file())
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_else(|| program.file().to_string());
+    format!(
+        "{name}: {} robtargets ({moved} reached by moves, {} not), tools: {}, wobjs: {}, with external axes: {eax}, modified at run time: {changed}",
+        targets.len(),
+        targets.len() - moved,
+        list(&tools),
+        list(&wobjs),
+    )
+}

@@ -219,17 +219,16 @@ pub fn run(a: &CompensateArgs) -> Result<u8> {
                     .unwrap_or_default(),
             )
         });
-        print_text(
-            &mut out,
-            report,
-            path,
-            dest.as_deref(),
-            a.dry_run,
-            a.allow_partial,
-        );
+        // (Whether the tree is written is said once, below.)
+        print_text(&mut out, report, path, dest.as_deref(), a.dry_run, true);
     }
     for l in &left_alone {
         out.push_str(&format!("{l}\n"));
+    }
+    if !write && !a.dry_run {
+        out.push_str(&format!(
+            "no tree written: {failed} targets failed verification (--allow-partial writes the others unchanged)\n"
+        ));
     }
     if write {
         out.push_str(&format!(

@@ -18,6 +18,50 @@ pub struct TargetsArgs {
     /// Print a JSON array (one object per literal value) instead of a table.
     #[arg(long)]
     pub json: bool,
+    /// Print only the per-task, per-module summary (robtargets, moves, tools, work objects,
+    /// external axes, run-time changes), not every target.
+    #[arg(long, conflicts_with = "json")]
+    pub summary: bool,
+}
+
+/// What a task of a backup drives, for the summary.
+fn drive_text(task: &rapidfix::backup::Task, backups: &[rapidfix::backup::Backup]) -> String {
+    use rapidfix::backup::TaskDrive;
+    match &task.drive {
+        None => String::new(),
+        Some(TaskDrive::Robot {
+            unit, other_units, ..
+        }) => {
+            let robot = rapidfix::backup::backup_of(task, backups)
+                .and_then(|b| b.robots.iter().find(|r| r.name.eq_ignore_ascii_case(unit)));
+            let mut s = match robot {
+                Some(r) => {
+                    let preset = rapidfix::robots::preset_for_abb_type(&r.robot_type)
+                        .map(|p| format!("preset {}", p.preset))
+                        .unwrap_or_else(|e| e.to_string());
+                    let moving = r
+                        .base_frame_coordinated
+                        .as_deref()
+                        .map(|u| format!("; its base moves with {u}"))
+                        .unwrap_or_default();
+                    format!(
+                        ": drives {} \"{}\" ({preset}){moving}",
+                        r.name, r.robot_type
+                    )
+                }
+                None => format!(": drives {unit}"),
+            };
+            if !other_units.is_empty() {
+                s.push_str(&format!(" with {}", other_units.join(", ")));
+            }
+            s
+        }
+        Some(TaskDrive::NotMotion { evidence }) => format!(": moves no robot ({evidence})"),
+        Some(TaskDrive::NoRobot { group }) => {
+            format!(": moves no robot (mechanical unit group \"{group}\" has none)")
+        }
+        Some(TaskDrive::Unknown { why }) => format!(": which robot it drives is not read ({why})"),
+    }
 }
 
 /// Runs `rapidfix targets`.
@@ -25,6 +69,7 @@ pub fn run(args: &TargetsArgs) -> anyhow::Result<()> {
     let (tasks, backups) = rapidfix::backup::tasks_of_paths(&args.files)?;
     let mut programs = Vec::new();
     let mut headers = Vec::new();
+    let mut summary = String::new();
     for task in &tasks {
         let mut modules = Vec::new();
         for path in &task.modules {
@@ -42,6 +87,16 @@ pub fn run(args: &TargetsArgs) -> anyhow::Result<()> {
         }
         rapid::task::link(&mut modules);
         let several = tasks.len() > 1 || task.folder != "files";
+        if several {
+            summary.push_str(&format!(
+                "task {}{}\n",
+                task.label(),
+                drive_text(task, &backups)
+            ));
+            for m in &modules {
+                summary.push_str(&format!("  {}\n", rapid::inspect::summary_line(m)));
+            }
+        }
         for (k, m) in modules.into_iter().enumerate() {
             headers.push((several && k == 0).then(|| {
                 format!(
@@ -76,7 +131,14 @@ pub fn run(args: &TargetsArgs) -> anyhow::Result<()> {
             ));
         }
     }
-    let text = if args.json {
+    if args.summary && summary.is_empty() {
+        for p in &programs {
+            summary.push_str(&format!("{}\n", rapid::inspect::summary_line(p)));
+        }
+    }
+    let text = if args.summary {
+        notes + &summary
+    } else if args.json {
         let items: Vec<serde_json::Value> = programs
             .iter()
             .flat_map(rapid::inspect::json_items)
@@ -88,7 +150,12 @@ pub fn run(args: &TargetsArgs) -> anyhow::Result<()> {
             .zip(&headers)
             .map(|(p, h)| format!("{}{}", h.as_deref().unwrap_or(""), rapid::inspect::table(p)))
             .collect();
-        notes + &tables.join("\n")
+        let summary = if summary.is_empty() {
+            summary
+        } else {
+            summary + "\n"
+        };
+        notes + &summary + &tables.join("\n")
     };
     let mut out = std::io::stdout().lock();
     match out.write_all(text.as_bytes()).and_then(|()| out.flush()) {

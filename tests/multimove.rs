@@ -1,0 +1,519 @@
+//! MultiMove controller backups: which task drives which robot (SYS.cfg `CAB_TASKS`, MOC.cfg
+//! `MECHANICAL_UNIT_GROUP`), one calibration per task (`--calibration TASK=FILE`), tasks without
+//! one left alone, and robots on gantries whose every target is a named failure.
+//!
+//! The backups are synthetic (written here in the controller's own syntax); no shared data is
+//! needed.
+
+mod common;
+
+use rapidfix::backup::{self, TaskDrive};
+use rapidfix::ik::Ik;
+use rapidfix::robots;
+use std::path::{Path, PathBuf};
+
+/// A robot of a synthetic MultiMove cell.
+struct Rob {
+    /// MOC.cfg ROBOT instance (`ROB_1`).
+    unit: &'static str,
+    /// `-use_robot_type`.
+    robot_type: &'static str,
+    /// rapidfix preset of that type.
+    preset: &'static str,
+    /// Task name and folder.
+    task: &'static str,
+    folder: &'static str,
+    /// The gantry its base rides on (`-base_frame_coordinated`), if any.
+    gantry: Option<&'static str>,
+}
+
+/// A module of `n` tool0 targets of `preset` at joints away from quadrant borders, with moves;
+/// on a gantry the targets carry the gantry's axis value (`eax_a`).
+fn module(name: &str, preset: &str, n: usize, eax_a: Option<f64>) -> String {
+    let m = robots::lookup(preset).expect("preset");
+    let ik = Ik::from_model(&m).expect("ABB shape");
+    let mut lines = vec![format!("MODULE {name}")];
+    let mut moves = Vec::new();
+    for k in 0..n {
+        let f = k as f64 / n.max(1) as f64;
+        let q = [
+            (20.0 + 40.0 * f).to_radians(),
+            (10.0 + 10.0 * f).to_radians(),
+            (-20.0 + 10.0 * f).to_radians(),
+            (30.0 + 20.0 * f).to_radians(),
+            (45.0 + 10.0 * f).to_radians(),
+            (40.0 + 30.0 * f).to_radians(),
+        ];
+        let t = m.flange_pose(&m.nominal, &q);
+        let c = ik.confdata(&q).expect("finite joints");
+        let w = t.quaternion();
+        let eax = eax_a.map_or("9E9".to_string(), |v| format!("{v}"));
+        lines.push(format!(
+            "  CONST robtarget p{k}:=[[{:.6},{:.6},{:.6}],[{:.9},{:.9},{:.9},{:.9}],[{},{},{},{}],[{eax},9E9,9E9,9E9,9E9,9E9]];",
+            t.t.x, t.t.y, t.t.z, w[0], w[1], w[2], w[3], c.cf1, c.cf4, c.cf6, c.cfx
+        ));
+        moves.push(format!("    MoveJ p{k}, v100, fine, tool0;"));
+    }
+    lines.push("  PROC main()".into());
+    lines.extend(moves);
+    lines.push("  ENDPROC".into());
+    lines.push("ENDMODULE".into());
+    lines.join("\r\n") + "\r\n"
+}
+
+/// Writes a MultiMove backup: one motion task per robot (group `robN`, with its gantry as
+/// `-mech_unit_1`), plus `background` tasks without `-MotionTask`.
+fn multimove_backup(root: &Path, robs: &[Rob], background: &[(&str, &str)], targets: usize) {
+    for d in ["SYSPAR", "BACKINFO"] {
+        std::fs::create_dir_all(root.join(d)).unwrap();
+    }
+    let mut groups = String::from("#\r\nMECHANICAL_UNIT_GROUP:\r\n");
+    let mut robots_cfg = String::from("#\r\nROBOT:\r\n");
+    let mut cab = String::from("#\r\nCAB_TASKS:\r\n");
+    let mut info = String::from(
+        "#\r\n# Generated backup file, do not edit.\r\n#\r\n>>SYSTEM_ID:\r\n4600-000000\r\n\r\n>>PRODUCTS_ID:\r\nRobotWare Version: 6.15.00.00\r\n  604-1 MultiMove Coordinated\r\n\r\n",
+    );
+    for (k, r) in robs.iter().enumerate() {
+        let g = format!("rob{}", k + 1);
+        groups.push_str(&format!("\r\n      -name \"{g}\" -robot \"{}\"", r.unit));
+        if let Some(gantry) = r.gantry {
+            groups.push_str(&format!(" -mech_unit_1 \"{gantry}\""));
+        }
+        groups.push_str(" -use_motion_planner \"motion_planner_1\"\r\n");
+        robots_cfg.push_str(&format!(
+            "\r\n      -name \"{}\" -use_robot_serial_number \"rob_{}\"\\\r\n      -use_robot_type \"{}\" -use_robot_calib \"r{}_uncalib\"",
+            r.unit,
+            k + 1,
+            r.robot_type,
+            k + 1
+        ));
+        if let Some(gantry) = r.gantry {
+            robots_cfg.push_str(&format!(
+                "\\\r\n      -base_frame_coordinated \"{gantry}\" -base_frame_pos_z 1.5"
+            ));
+        }
+        robots_cfg.push_str("\r\n");
+        cab.push_str(&format!(
+            "\r\n      -Name \"{}\" -Type \"NORMAL\" -BindRef 0 -Entry \"main\"\\\r\n      -UseMechanicalUnitGroup \"{g}\" -MotionTask \r\n",
+            r.task
+        ));
+        info.push_str(&format!(">>{}: ({},main,)\r\n", r.folder, r.task));
+        let dir = root.join("RAPID").join(r.folder);
+        std::fs::create_dir_all(dir.join("PROGMOD")).unwrap();
+        std::fs::create_dir_all(dir.join("SYSMOD")).unwrap();
+        std::fs::write(
+            dir.join("PROGMOD/Cell.mod"),
+            module("Cell", r.preset, targets, r.gantry.map(|_| 1250.0)),
+        )
+        .unwrap();
+        std::fs::write(
+            dir.join("SYSMOD/user.sys"),
+            "MODULE user(SYSMODULE)\r\n  VAR num reg1:=0;\r\nENDMODULE\r\n",
+        )
+        .unwrap();
+    }
+    for (folder, task) in background {
+        cab.push_str(&format!(
+            "\r\n      -Name \"{task}\" -Entry \"main\" -TrustLevel \"None\"\r\n"
+        ));
+        info.push_str(&format!(">>{folder}: ({task},main,)\r\n"));
+        let dir = root.join("RAPID").join(folder).join("PROGMOD");
+        std::fs::create_dir_all(&dir).unwrap();
+        std::fs::write(
+            dir.join("Watch.mod"),
+            "MODULE Watch\r\n  PERS num nCycles:=0;\r\n  PROC main()\r\n    nCycles:=nCycles+1;\r\n    WaitTime 1;\r\n  ENDPROC\r\nENDMODULE\r\n",
+        )
+        .unwrap();
+    }
+    // Gantry axes as single mechanical units.
+    let mut units = String::from("#\r\nMECHANICAL_UNIT:\r\n");
+    for r in robs {
+        units.push_str(&format!(
+            "\r\n      -name \"{}\" -use_robot \"{}\" -standby_state  -activate_at_start_up\r\n",
+            r.unit, r.unit
+        ));
+        if let Some(gantry) = r.gantry {
+            units.push_str(&format!(
+                "\r\n      -name \"{gantry}\" -use_single_0 \"{gantry}\" -allow_move_of_user_frame  -activate_at_start_up\r\n"
+            ));
+        }
+    }
+    std::fs::write(
+        root.join("SYSPAR/MOC.cfg"),
+        format!("MOC:CFG_1.0:6:0::\r\n{groups}{units}{robots_cfg}#\r\n"),
+    )
+    .unwrap();
+    std::fs::write(
+        root.join("SYSPAR/SYS.cfg"),
+        format!("SYS:CFG_1.0:6:0::\r\n{cab}#\r\n"),
+    )
+    .unwrap();
+    std::fs::write(root.join("BACKINFO/backinfo.txt"), info).unwrap();
+}
+
+/// A calibration of `preset` from 40 simulated poses, written into `dir`.
+fn calibration(preset: &str, dir: &Path) -> PathBuf {
+    let run = |args: &[&str]| common::out(common::rapidfix().current_dir(dir).args(args));
+    let csv = format!("{preset}.csv");
+    let out = format!("{preset}.json");
+    let (c, _, e) = run(&["simulate", "--model", preset, "--points", "40", "-o", &csv]);
+    assert_eq!(c, 0, "{e}");
+    let (c, _, e) = run(&[
+        "calibrate",
+        "--model",
+        preset,
+        "--measurements",
+        &csv,
+        "-o",
+        &out,
+    ]);
+    assert_eq!(c, 0, "{e}");
+    dir.join(out)
+}
+
+/// Every file below `root`, relative, sorted, with its bytes.
+fn tree(root: &Path) -> Vec<(PathBuf, Vec<u8>)> {
+    let mut out = Vec::new();
+    let mut stack = vec![root.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d).unwrap() {
+            let p = e.unwrap().path();
+            if p.is_dir() {
+                stack.push(p);
+            } else {
+                out.push((
+                    p.strip_prefix(root).unwrap().to_path_buf(),
+                    std::fs::read(&p).unwrap(),
+                ));
+            }
+        }
+    }
+    out.sort();
+    out
+}
+
+fn two_robot_cell(root: &Path) {
+    multimove_backup(
+        root,
+        &[
+            Rob {
+                unit: "ROB_1",
+                robot_type: "ROB1_120_0.58_3",
+                preset: "irb120",
+                task: "T_ROB1",
+                folder: "TASK1",
+                gantry: None,
+            },
+            Rob {
+                unit: "ROB_2",
+                robot_type: "ROB2_140_0.81_6",
+                preset: "irb140",
+                task: "T_ROB2",
+                folder: "TASK2",
+                gantry: None,
+            },
+        ],
+        &[("TASK3", "T_WATCH")],
+        12,
+    );
+}
+
+#[test]
+fn each_task_knows_its_robot_from_sys_and_moc() {
+    let tmp = tempfile::tempdir().unwrap();
+    let root = tmp.path().join("cell");
+    two_robot_cell(&root);
+    let b = backup::read(&root).expect("reads");
+    assert_eq!(b.robots.len(), 2);
+    assert_eq!(b.tasks.len(), 3);
+    let drives: Vec<(String, Option<TaskDrive>)> = b
+        .tasks
+        .iter()
+        .map(|t| (t.label(), t.drive.clone()))
+        .collect();
+    assert_eq!(drives[0].0, "TASK1 (T_ROB1)");
+    assert_eq!(
+        drives[0].1,
+        Some(TaskDrive::Robot {
+            unit: "ROB_1".into(),
+            group: Some("rob1".into()),
+            other_units: vec![],
+        })
+    );
+    assert!(
+        matches!(&drives[1].1, Some(TaskDrive::Robot { unit, .. }) if unit == "ROB_2"),
+        "{drives:?}"
+    );
+    assert!(
+        matches!(&drives[2].1, Some(TaskDrive::NotMotion { evidence }) if evidence.contains("SYS.cfg") && evidence.contains("T_WATCH")),
+        "{drives:?}"
+    );
+    // Both real one-robot backups read as before: their one task drives their one robot.
+    if let Some(shared) = common::shared_dir() {
+        for name in ["irb120_topsy_BACKUP_2024-08-08", "irb1200_samxl_grinding"] {
+            let b = backup::read(&shared.join("backups").join(name)).expect("reads");
+            assert!(
+                matches!(&b.tasks[0].drive, Some(TaskDrive::Robot { unit, group: None, .. }) if unit == "ROB_1"),
+                "{name}: {:?}",
+                b.tasks[0].drive
+            );
+        }
+    }
+}
+
+#[test]
+fn a_multimove_backup_compensates_each_task_with_its_own_calibration() {
+    let tmp = tempfile::tempdir().unwrap();
+    let root = tmp.path().join("cell");
+    two_robot_cell(&root);
+    let c120 = calibration("irb120", tmp.path());
+    let c140 = calibration("irb140", tmp.path());
+    let run = |args: &[&str]| common::out(common::rapidfix().current_dir(tmp.path()).args(args));
+    let cal = |t: &str, p: &Path| format!("{t}={}", p.display());
+
+    // One calibration for a two-robot system: a usage error that says how.
+    let (code, _, err) = run(&[
+        "compensate",
+        "cell",
+        "--calibration",
+        c120.to_str().unwrap(),
+        "--out-dir",
+        "out",
+    ]);
+    assert_eq!(code, 2, "{err}");
+    assert!(
+        err.contains("MultiMove system of 2 robots") && err.contains("--calibration TASK=FILE"),
+        "{err}"
+    );
+    // A task that does not exist, and a calibration of the other robot: refused, naming both.
+    let (code, _, err) = run(&[
+        "compensate",
+        "cell",
+        "--calibration",
+        &cal("T_ROB9", &c120),
+        "--out-dir",
+        "out",
+    ]);
+    assert_eq!(code, 2, "{err}");
+    assert!(
+        err.contains("no task T_ROB9") && err.contains("TASK2 (T_ROB2)"),
+        "{err}"
+    );
+    let (code, _, err) = run(&[
+        "compensate",
+        "cell",
+        "--calibration",
+        &cal("T_ROB1", &c140),
+        "--out-dir",
+        "out",
+    ]);
+    assert_eq!(code, 1, "{err}");
+    assert!(
+        err.contains("ROB1_120_0.58_3") && err.contains("the calibration is of irb140"),
+        "{err}"
+    );
+    assert!(!tmp.path().join("out").exists());
+
+    // Each task its own: both compensated, the background task copied.
+    let (code, out, err) = run(&[
+        "compensate",
+        "cell",
+        "--calibration",
+        &cal("T_ROB1", &c120),
+        "--calibration",
+        &cal("TASK2", &c140),
+        "--out-dir",
+        "out",
+    ]);
+    assert_eq!(code, 0, "{out}{err}");
+    assert_eq!(
+        out.matches("compensated and verified: 12").count(),
+        2,
+        "{out}"
+    );
+    assert!(out.contains("task TASK3 (T_WATCH)"), "{out}");
+    assert!(out.contains("(2 modules changed)"), "{out}");
+    let (before, after) = (tree(&root), tree(&tmp.path().join("out")));
+    let changed: Vec<String> = before
+        .iter()
+        .zip(&after)
+        .filter(|(x, y)| {
+            assert_eq!(x.0, y.0);
+            x.1 != y.1
+        })
+        .map(|(x, _)| x.0.display().to_string())
+        .collect();
+    assert_eq!(
+        changed,
+        [
+            "RAPID/TASK1/PROGMOD/Cell.mod",
+            "RAPID/TASK2/PROGMOD/Cell.mod"
+        ]
+    );
+    // Each task's module verifies against its own robot's calibration (checked again with
+    // `check`: the corrected targets of T_ROB2 are the IRB 140's, not the IRB 120's).
+    let (code, out, err) = run(&[
+        "check",
+        "out",
+        "--calibration",
+        &cal("T_ROB1", &c120),
+        "--calibration",
+        &cal("T_ROB2", &c140),
+    ]);
+    assert_eq!(code, 0, "{out}{err}");
+    assert!(out.contains("24 robtargets, 0 fail"), "{out}");
+    assert!(
+        err.contains("T_WATCH") && err.contains("not checked"),
+        "{err}"
+    );
+
+    // Only one task's calibration: the other is reported and left byte for byte.
+    let (code, out, err) = run(&[
+        "compensate",
+        "cell",
+        "--calibration",
+        &cal("T_ROB2", &c140),
+        "--out-dir",
+        "out2",
+    ]);
+    assert_eq!(code, 0, "{out}{err}");
+    assert!(
+        out.contains("task TASK1 (T_ROB1) (2 modules): no calibration given for it (--calibration T_ROB1=FILE): left alone"),
+        "{out}"
+    );
+    let after = tree(&tmp.path().join("out2"));
+    let changed: Vec<String> = before
+        .iter()
+        .zip(&after)
+        .filter(|(x, y)| x.1 != y.1)
+        .map(|(x, _)| x.0.display().to_string())
+        .collect();
+    assert_eq!(changed, ["RAPID/TASK2/PROGMOD/Cell.mod"]);
+
+    // One module of the backup: its task picks the calibration.
+    let module = root.join("RAPID/TASK2/PROGMOD/Cell.mod");
+    let (code, out, err) = run(&[
+        "compensate",
+        module.to_str().unwrap(),
+        "--calibration",
+        &cal("T_ROB1", &c120),
+        "--calibration",
+        &cal("T_ROB2", &c140),
+        "-o",
+        "one.mod",
+    ]);
+    assert_eq!(code, 0, "{out}{err}");
+    assert_eq!(
+        std::fs::read(tmp.path().join("one.mod")).unwrap(),
+        std::fs::read(tmp.path().join("out/RAPID/TASK2/PROGMOD/Cell.mod")).unwrap(),
+        "the same bytes as the tree's"
+    );
+    // A task name for a module outside any backup is a usage error.
+    std::fs::write(tmp.path().join("loose.mod"), module_text(&module)).unwrap();
+    let (code, _, err) = run(&[
+        "compensate",
+        "loose.mod",
+        "--calibration",
+        &cal("T_ROB2", &c140),
+        "--dry-run",
+    ]);
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("not one: give --calibration FILE"), "{err}");
+}
+
+fn module_text(p: &Path) -> Vec<u8> {
+    std::fs::read(p).unwrap()
+}
+
+/// Eight tasks: four robots riding gantries (base frames coordinated with the gantry units,
+/// targets with the gantry axis), four background tasks. Read without error; every target a
+/// move reaches is a named failure; nothing is written without --allow-partial, and with it
+/// the gantry modules stay byte for byte.
+#[test]
+fn an_eight_task_gantry_backup_reads_and_fails_every_target_on_a_moving_base() {
+    let tmp = tempfile::tempdir().unwrap();
+    let root = tmp.path().join("gantry");
+    let robs: Vec<Rob> = (1..=4)
+        .map(|k| Rob {
+            unit: ["ROB_1", "ROB_2", "ROB_3", "ROB_4"][k - 1],
+            robot_type: [
+                "ROB1_140_0.81_6",
+                "ROB2_140_0.81_6",
+                "ROB3_140_0.81_6",
+                "ROB4_140_0.81_6",
+            ][k - 1],
+            preset: "irb140",
+            task: ["T_ROB1", "T_ROB2", "T_ROB3", "T_ROB4"][k - 1],
+            folder: ["TASK1", "TASK2", "TASK3", "TASK4"][k - 1],
+            gantry: Some(["GANTRY_1", "GANTRY_2", "GANTRY_3", "GANTRY_4"][k - 1]),
+        })
+        .collect();
+    multimove_backup(
+        &root,
+        &robs,
+        &[
+            ("TASK5", "T_PLC"),
+            ("TASK6", "T_LOG"),
+            ("TASK7", "T_SAFETY"),
+            ("TASK8", "T_HMI"),
+        ],
+        5,
+    );
+    let run = |args: &[&str]| common::out(common::rapidfix().current_dir(tmp.path()).args(args));
+    let (code, out, err) = run(&["targets", "gantry"]);
+    assert_eq!(code, 0, "{err}");
+    for k in 1..=8 {
+        assert!(out.contains(&format!("== task TASK{k} (")), "{out}");
+    }
+    let c140 = calibration("irb140", tmp.path());
+    let cals: Vec<String> = (1..=4)
+        .map(|k| format!("T_ROB{k}={}", c140.display()))
+        .collect();
+    let mut args = vec!["check", "gantry"];
+    for c in &cals {
+        args.extend(["--calibration", c.as_str()]);
+    }
+    let (code, out, err) = run(&args);
+    assert_eq!(code, 3, "{out}{err}");
+    assert!(out.contains("summary: 20 robtargets, 20 fail"), "{out}");
+    assert_eq!(
+        out.matches("base frame is coordinated with mechanical unit")
+            .count(),
+        20,
+        "every target names why: {out}"
+    );
+    let mut args = vec!["compensate", "gantry", "--out-dir", "out"];
+    for c in &cals {
+        args.extend(["--calibration", c.as_str()]);
+    }
+    let (code, out, err) = run(&args);
+    assert_eq!(code, 3, "{out}{err}");
+    assert_eq!(
+        out.matches("compensated and verified: 0   unchanged: 0   failed: 5")
+            .count(),
+        4,
+        "{out}"
+    );
+    assert!(
+        out.contains("no tree written: 20 targets failed verification"),
+        "{out}"
+    );
+    for k in 1..=4 {
+        assert!(
+            err.contains(&format!(
+                "TASK{k}/PROGMOD/Cell.mod:2:23: p0: SYSPAR/MOC.cfg:"
+            )) && err.contains(&format!("coordinated with mechanical unit \"GANTRY_{k}\"")),
+            "{err}"
+        );
+    }
+    assert!(!tmp.path().join("out").exists(), "nothing written");
+    args.push("--allow-partial");
+    let (code, out, err) = run(&args);
+    assert_eq!(code, 0, "{out}{err}");
+    assert!(out.contains("(0 modules changed)"), "{out}");
+    assert_eq!(
+        tree(&root),
+        tree(&tmp.path().join("out")),
+        "nothing corrected"
+    );
+}
