@@ -517,3 +517,58 @@ fn an_eight_task_gantry_backup_reads_and_fails_every_target_on_a_moving_base() {
         "nothing corrected"
     );
 }
+
+/// `--in-place` on a folder: each changed module rewritten with its `.bak`; a second run is
+/// refused; `--json` gives one document for every module; `--report` takes one module only.
+#[test]
+fn a_folder_in_place_keeps_a_bak_per_module_and_json_covers_every_module() {
+    let tmp = tempfile::tempdir().unwrap();
+    let root = tmp.path().join("cell");
+    two_robot_cell(&root);
+    let c120 = calibration("irb120", tmp.path());
+    let run = |args: &[&str]| common::out(common::rapidfix().current_dir(tmp.path()).args(args));
+    let cal = format!("T_ROB1={}", c120.display());
+    let (code, out, err) = run(&[
+        "compensate",
+        "cell",
+        "--calibration",
+        &cal,
+        "--json",
+        "--dry-run",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let doc: serde_json::Value = serde_json::from_str(&out).expect("one JSON document");
+    assert_eq!(doc["written"], false);
+    assert_eq!(
+        doc["modules"].as_array().unwrap().len(),
+        2,
+        "TASK1's two modules"
+    );
+    assert_eq!(doc["modules"][0]["summary"]["compensated"], 12);
+    assert_eq!(
+        doc["left_alone"].as_array().unwrap().len(),
+        2,
+        "TASK2 and TASK3"
+    );
+    let (code, _, err) = run(&["compensate", "cell", "--calibration", &cal, "--report", "r"]);
+    assert_eq!(code, 2, "{err}");
+    let original = std::fs::read(root.join("RAPID/TASK1/PROGMOD/Cell.mod")).unwrap();
+    let (code, out, err) = run(&["compensate", "cell", "--calibration", &cal, "--in-place"]);
+    assert_eq!(code, 0, "{out}{err}");
+    assert!(out.contains("rewrote 1 modules in place"), "{out}");
+    assert_eq!(
+        std::fs::read(root.join("RAPID/TASK1/PROGMOD/Cell.mod.bak")).unwrap(),
+        original
+    );
+    assert_ne!(
+        std::fs::read(root.join("RAPID/TASK1/PROGMOD/Cell.mod")).unwrap(),
+        original
+    );
+    assert!(
+        !root.join("RAPID/TASK1/SYSMOD/user.sys.bak").exists(),
+        "unchanged: no .bak"
+    );
+    let (code, _, err) = run(&["compensate", "cell", "--calibration", &cal, "--in-place"]);
+    assert_eq!(code, 1, "{err}");
+    assert!(err.contains("already compensated"), "{err}");
+}

@@ -7,7 +7,7 @@ use crate::compensate::{
     program_options,
 };
 use anyhow::{Context, Result, bail};
-use rapidfix::compensation::program::{ProgramReport, compensate_program};
+use rapidfix::compensation::program::{ProgramReport, Status, compensate_program};
 use rapidfix::{backup, model_file, rapid};
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
@@ -43,17 +43,9 @@ struct Loaded {
     uncertainty: Option<rapidfix::compensation::uncertainty::Uncertainty>,
 }
 
-/// Runs the tree mode of `rapidfix compensate` (PROGRAM is a folder).
-pub fn run(a: &CompensateArgs) -> Result<u8> {
-    let root = &a.program;
-    let Some(out_dir) = &a.out_dir else {
-        crate::common::usage!(
-            "{} is a folder: give --out-dir DIR to write the compensated tree (the input is never rewritten)",
-            root.display()
-        );
-    };
-    let canon_root =
-        std::fs::canonicalize(root).with_context(|| format!("cannot read {}", root.display()))?;
+/// Checks `--out-dir DIR` before any work (absent or empty, outside the input tree) and gives
+/// the folder it is made in.
+fn out_dir_parent(out_dir: &Path, canon_root: &Path) -> Result<PathBuf> {
     if out_dir.exists() {
         let empty = out_dir.is_dir()
             && std::fs::read_dir(out_dir)
@@ -69,16 +61,45 @@ pub fn run(a: &CompensateArgs) -> Result<u8> {
     let parent = out_dir
         .parent()
         .filter(|p| !p.as_os_str().is_empty())
-        .unwrap_or(Path::new("."));
-    let canon_parent = std::fs::canonicalize(parent)
+        .unwrap_or(Path::new("."))
+        .to_path_buf();
+    let canon_parent = std::fs::canonicalize(&parent)
         .with_context(|| format!("--out-dir {}: its folder does not exist", out_dir.display()))?;
-    if canon_parent.starts_with(&canon_root) {
+    if canon_parent.starts_with(canon_root) {
         crate::common::usage!(
             "--out-dir {} lies inside the input tree {}: choose a folder outside it",
             out_dir.display(),
-            root.display()
+            canon_root.display()
         );
     }
+    Ok(parent)
+}
+
+/// Runs the tree mode of `rapidfix compensate` (PROGRAM is a folder).
+pub fn run(a: &CompensateArgs) -> Result<u8> {
+    let root = &a.program;
+    if a.report.is_some() {
+        crate::common::usage!(
+            "--report DIR takes one module; for a folder or a backup use --json (one document for every module)"
+        );
+    }
+    let canon_root =
+        std::fs::canonicalize(root).with_context(|| format!("cannot read {}", root.display()))?;
+    // Where the result goes: a new tree (--out-dir), or each changed module in place with its
+    // .bak (--in-place).
+    let out_dir = match (&a.out_dir, a.in_place) {
+        (Some(d), _) => Some(d),
+        (None, true) => None,
+        (None, false) if a.dry_run => None,
+        (None, false) => crate::common::usage!(
+            "{} is a folder: give --out-dir DIR to write the compensated tree (the input is never rewritten), or --in-place to rewrite its modules with a .bak of each",
+            root.display()
+        ),
+    };
+    let parent = match out_dir {
+        Some(d) => Some(out_dir_parent(d, &canon_root)?),
+        None => None,
+    };
     let (tasks, backups) = backup::tasks_of_paths(std::slice::from_ref(root))?;
     let specs = calibration_specs(a)?;
     backup::check_calibration_specs(&tasks, &specs)
@@ -175,49 +196,60 @@ pub fn run(a: &CompensateArgs) -> Result<u8> {
                 changed.insert(std::fs::canonicalize(path)?, bytes);
             }
         }
-        // The whole tree into a temporary sibling, then one rename: DIR appears complete or
-        // not at all.
-        let name = out_dir
-            .file_name()
-            .map(|n| n.to_string_lossy().into_owned())
-            .unwrap_or_else(|| "out".into());
-        let tmp = parent.join(format!(".{name}.rapidfix-tmp-{}", std::process::id()));
-        let result = (|| -> Result<()> {
-            for f in files_below(&canon_root)? {
-                let rel = f.strip_prefix(&canon_root).expect("below the root");
-                let dest = tmp.join(rel);
-                if let Some(d) = dest.parent() {
-                    std::fs::create_dir_all(d)
-                        .with_context(|| format!("cannot create {}", d.display()))?;
-                }
-                match changed.get(&f) {
-                    Some(bytes) => std::fs::write(&dest, bytes),
-                    None => std::fs::copy(&f, &dest).map(|_| ()),
-                }
-                .with_context(|| format!("cannot write {}", dest.display()))?;
-            }
-            if out_dir.exists() {
-                std::fs::remove_dir(out_dir)
-                    .with_context(|| format!("cannot replace {}", out_dir.display()))?;
-            }
-            std::fs::rename(&tmp, out_dir)
-                .with_context(|| format!("cannot write {}", out_dir.display()))?;
-            Ok(())
-        })();
-        if let Err(e) = result {
-            let _ = std::fs::remove_dir_all(&tmp);
-            return Err(e);
+        match (out_dir, &parent) {
+            (Some(out_dir), Some(parent)) => write_tree(&canon_root, out_dir, parent, &changed)?,
+            _ => write_in_place(&changed)?,
         }
+    }
+    if a.json {
+        let modules: Vec<serde_json::Value> = results
+            .iter()
+            .map(|(path, _, report, i)| {
+                let failed: Vec<serde_json::Value> = report
+                    .targets
+                    .iter()
+                    .filter(|t| t.status == Status::Failed)
+                    .map(|t| {
+                        serde_json::json!({
+                            "target": t.label, "line": t.line, "column": t.column, "reason": t.reason
+                        })
+                    })
+                    .collect();
+                serde_json::json!({
+                    "module": path.display().to_string(),
+                    "calibration": specs[*i].path.display().to_string(),
+                    "changed": write && std::fs::canonicalize(path).is_ok_and(|c| changed.contains_key(&c)),
+                    "summary": report.summary(),
+                    "failed": failed,
+                    "warnings": report.warnings,
+                })
+            })
+            .collect();
+        let doc = serde_json::json!({
+            "program": root.display().to_string(),
+            "written": write,
+            "out_dir": out_dir.map(|d| d.display().to_string()),
+            "in_place": a.in_place,
+            "failed": failed,
+            "modules": modules,
+            "left_alone": left_alone,
+        });
+        crate::common::emit(&(serde_json::to_string_pretty(&doc)? + "\n"))?;
+        return Ok(if failed > 0 && !a.allow_partial { 3 } else { 0 });
     }
     let mut out = String::new();
     for (path, _, report, _) in &results {
-        let dest = write.then(|| {
-            out_dir.join(
+        let dest = write.then(|| match out_dir {
+            Some(out_dir) => out_dir.join(
                 std::fs::canonicalize(path)
                     .ok()
                     .and_then(|c| c.strip_prefix(&canon_root).ok().map(Path::to_path_buf))
                     .unwrap_or_default(),
-            )
+            ),
+            None => path.clone(),
+        });
+        let dest = dest.filter(|_| {
+            out_dir.is_some() || std::fs::canonicalize(path).is_ok_and(|c| changed.contains_key(&c))
         });
         // (Whether the tree is written is said once, below.)
         print_text(&mut out, report, path, dest.as_deref(), a.dry_run, true);
@@ -231,12 +263,90 @@ pub fn run(a: &CompensateArgs) -> Result<u8> {
         ));
     }
     if write {
-        out.push_str(&format!(
-            "wrote the tree {} ({} modules changed)\n",
-            out_dir.display(),
-            changed.len()
-        ));
+        match out_dir {
+            Some(d) => out.push_str(&format!(
+                "wrote the tree {} ({} modules changed)\n",
+                d.display(),
+                changed.len()
+            )),
+            None => out.push_str(&format!(
+                "rewrote {} modules in place, each original kept as MODULE.bak\n",
+                changed.len()
+            )),
+        }
     }
     crate::common::emit(&out)?;
     Ok(if failed > 0 && !a.allow_partial { 3 } else { 0 })
+}
+
+/// The whole tree into a temporary sibling of `out_dir`, then one rename: DIR appears complete
+/// or not at all. Changed modules get their new bytes; every other file is copied.
+fn write_tree(
+    canon_root: &Path,
+    out_dir: &Path,
+    parent: &Path,
+    changed: &HashMap<PathBuf, Vec<u8>>,
+) -> Result<()> {
+    let name = out_dir
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "out".into());
+    let tmp = parent.join(format!(".{name}.rapidfix-tmp-{}", std::process::id()));
+    let result = (|| -> Result<()> {
+        for f in files_below(canon_root)? {
+            let rel = f.strip_prefix(canon_root).expect("below the root");
+            let dest = tmp.join(rel);
+            if let Some(d) = dest.parent() {
+                std::fs::create_dir_all(d)
+                    .with_context(|| format!("cannot create {}", d.display()))?;
+            }
+            match changed.get(&f) {
+                Some(bytes) => std::fs::write(&dest, bytes),
+                None => std::fs::copy(&f, &dest).map(|_| ()),
+            }
+            .with_context(|| format!("cannot write {}", dest.display()))?;
+        }
+        if out_dir.exists() {
+            std::fs::remove_dir(out_dir)
+                .with_context(|| format!("cannot replace {}", out_dir.display()))?;
+        }
+        std::fs::rename(&tmp, out_dir)
+            .with_context(|| format!("cannot write {}", out_dir.display()))?;
+        Ok(())
+    })();
+    if result.is_err() {
+        let _ = std::fs::remove_dir_all(&tmp);
+    }
+    result
+}
+
+/// `--in-place` on a folder: every changed module replaced, its original kept as `NAME.bak`
+/// (refused before anything is written when a `.bak` exists: a second run would correct twice).
+/// All `.bak` files and modules are written as one (`fsutil::write_all_atomic`), the `.bak`
+/// files first.
+fn write_in_place(changed: &HashMap<PathBuf, Vec<u8>>) -> Result<()> {
+    let mut paths: Vec<&PathBuf> = changed.keys().collect();
+    paths.sort();
+    let baks: Vec<PathBuf> = paths
+        .iter()
+        .map(|p| PathBuf::from(format!("{}.bak", p.display())))
+        .collect();
+    if let Some(b) = baks.iter().find(|b| b.exists()) {
+        bail!(
+            "--in-place: {} exists (from an earlier --in-place run?); compensating a compensated module corrects it twice. Restore the originals from the .bak files, or remove them if the modules are the originals; nothing was written",
+            b.display()
+        );
+    }
+    let originals: Vec<Vec<u8>> = paths
+        .iter()
+        .map(|p| std::fs::read(p).with_context(|| format!("cannot read {}", p.display())))
+        .collect::<Result<_>>()?;
+    let mut files: Vec<(&Path, &[u8])> = Vec::new();
+    for (b, o) in baks.iter().zip(&originals) {
+        files.push((b, o));
+    }
+    for p in &paths {
+        files.push((p, &changed[*p]));
+    }
+    rapidfix::fsutil::write_all_atomic(&files).context("--in-place: cannot write the modules")
 }
