@@ -264,27 +264,6 @@ fn a_backups_base_frame_is_applied_and_a_coordinated_one_fails_its_targets() {
     assert!(out.contains("compensated and verified: 0"), "{out}");
 }
 
-/// Every file below `root`, relative, sorted, with its bytes.
-fn tree(root: &std::path::Path) -> Vec<(std::path::PathBuf, Vec<u8>)> {
-    let mut out = Vec::new();
-    let mut stack = vec![root.to_path_buf()];
-    while let Some(d) = stack.pop() {
-        for e in std::fs::read_dir(&d).unwrap() {
-            let p = e.unwrap().path();
-            if p.is_dir() {
-                stack.push(p);
-            } else {
-                out.push((
-                    p.strip_prefix(root).unwrap().to_path_buf(),
-                    std::fs::read(&p).unwrap(),
-                ));
-            }
-        }
-    }
-    out.sort();
-    out
-}
-
 #[test]
 fn whole_backups_round_trip_as_trees_with_an_identity_calibration() {
     let tmp = tempfile::tempdir().unwrap();
@@ -307,8 +286,8 @@ fn whole_backups_round_trip_as_trees_with_an_identity_calibration() {
         assert_eq!(code, 0, "{name}: {stdout}{stderr}");
         assert!(stdout.contains("(0 modules changed)"), "{stdout}");
         assert_eq!(
-            tree(&out),
-            tree(&dir(name)),
+            common::tree(&out),
+            common::tree(&dir(name)),
             "{name}: every byte of the tree"
         );
     }
@@ -357,8 +336,8 @@ fn a_backup_tree_compensates_with_a_simulated_irb120_and_never_half_writes() {
     ]);
     assert_eq!(c, 0, "{o}{e}");
     let (before, after) = (
-        tree(&dir("irb120_topsy_BACKUP_2024-08-08")),
-        tree(&tmp.path().join("out")),
+        common::tree(&dir("irb120_topsy_BACKUP_2024-08-08")),
+        common::tree(&tmp.path().join("out")),
     );
     assert_eq!(before.len(), after.len());
     let changed: Vec<String> = before

@@ -171,27 +171,6 @@ fn calibration(preset: &str, dir: &Path) -> PathBuf {
     dir.join(out)
 }
 
-/// Every file below `root`, relative, sorted, with its bytes.
-fn tree(root: &Path) -> Vec<(PathBuf, Vec<u8>)> {
-    let mut out = Vec::new();
-    let mut stack = vec![root.to_path_buf()];
-    while let Some(d) = stack.pop() {
-        for e in std::fs::read_dir(&d).unwrap() {
-            let p = e.unwrap().path();
-            if p.is_dir() {
-                stack.push(p);
-            } else {
-                out.push((
-                    p.strip_prefix(root).unwrap().to_path_buf(),
-                    std::fs::read(&p).unwrap(),
-                ));
-            }
-        }
-    }
-    out.sort();
-    out
-}
-
 fn two_robot_cell(root: &Path) {
     multimove_backup(
         root,
@@ -333,7 +312,7 @@ fn a_multimove_backup_compensates_each_task_with_its_own_calibration() {
     );
     assert!(out.contains("task TASK3 (T_WATCH)"), "{out}");
     assert!(out.contains("(2 modules changed)"), "{out}");
-    let (before, after) = (tree(&root), tree(&tmp.path().join("out")));
+    let (before, after) = (common::tree(&root), common::tree(&tmp.path().join("out")));
     let changed: Vec<String> = before
         .iter()
         .zip(&after)
@@ -381,7 +360,7 @@ fn a_multimove_backup_compensates_each_task_with_its_own_calibration() {
         out.contains("task TASK1 (T_ROB1) (2 modules): no calibration given for it (--calibration T_ROB1=FILE): left alone"),
         "{out}"
     );
-    let after = tree(&tmp.path().join("out2"));
+    let after = common::tree(&tmp.path().join("out2"));
     let changed: Vec<String> = before
         .iter()
         .zip(&after)
@@ -512,8 +491,8 @@ fn an_eight_task_gantry_backup_reads_and_fails_every_target_on_a_moving_base() {
     assert_eq!(code, 0, "{out}{err}");
     assert!(out.contains("(0 modules changed)"), "{out}");
     assert_eq!(
-        tree(&root),
-        tree(&tmp.path().join("out")),
+        common::tree(&root),
+        common::tree(&tmp.path().join("out")),
         "nothing corrected"
     );
 }
