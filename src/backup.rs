@@ -354,8 +354,9 @@ impl Task {
 }
 
 /// What a task of a backup drives: from `SYSPAR/SYS.cfg` (`CAB_TASKS`: `-MotionTask`,
-/// `-UseMechanicalUnitGroup`) and `SYSPAR/MOC.cfg` (`MECHANICAL_UNIT_GROUP`: `-robot`,
-/// `-mech_unit_1`…). A one-robot system without groups has its one motion task drive the robot.
+/// `-UseMechanicalUnitGroup`; `MECHANICAL_UNIT_GROUP`: `-Robot`, `-MechanicalUnit_1`…) and
+/// `SYSPAR/MOC.cfg` (`MECHANICAL_UNIT`: `-use_robot`). A one-robot system without groups has its
+/// one motion task drive the robot.
 #[derive(Debug, Clone, PartialEq)]
 pub enum TaskDrive {
     /// A motion task that drives this robot.
@@ -458,7 +459,7 @@ fn task_drive(
         Some((_, None, _)) => TaskDrive::NoRobot { group: g.clone() },
         None => TaskDrive::Unknown {
             why: format!(
-                "{sys}:{}: task {} uses mechanical unit group \"{g}\", which MOC.cfg's MECHANICAL_UNIT_GROUP does not define",
+                "{sys}:{}: task {} uses mechanical unit group \"{g}\", which no MECHANICAL_UNIT_GROUP defines",
                 entry.line, entry.name
             ),
         },
@@ -633,7 +634,12 @@ pub fn robots_of_moc(
             robot_type: robot_type.to_string(),
             robot_calib,
             base_frame,
-            base_frame_coordinated: inst.get("base_frame_coordinated").map(str::to_string),
+            // An empty value is the default ("not moved by another unit"), as ABB's own
+            // abb_librws reads it.
+            base_frame_coordinated: inst
+                .get("base_frame_coordinated")
+                .filter(|u| !u.trim().is_empty())
+                .map(str::to_string),
             line: inst.line,
         });
     }
@@ -711,33 +717,53 @@ pub fn read(root: &Path) -> Result<Backup, BackupError> {
     folders.sort();
     // What each task drives: SYS.cfg's CAB_TASKS and MOC.cfg's mechanical unit groups.
     let sys_path = root.join("SYSPAR").join("SYS.cfg");
-    let cab: Option<Vec<CabTask>> = if sys_path.is_file() {
+    let sys = if sys_path.is_file() {
         let sys_file = sys_path.display().to_string();
-        let sys = parse_cfg(&sys_file, &read_text(&sys_path)?)?;
-        Some(
-            sys.instances("CAB_TASKS")
-                .filter_map(|i| {
-                    Some(CabTask {
-                        name: i.get("Name")?.to_string(),
-                        motion: i.has("MotionTask"),
-                        group: i.get("UseMechanicalUnitGroup").map(str::to_string),
-                        line: i.line,
-                    })
-                })
-                .collect(),
-        )
+        Some(parse_cfg(&sys_file, &read_text(&sys_path)?)?)
     } else {
         None
     };
-    let groups: Vec<(String, Option<String>, Vec<String>)> = moc
-        .instances("MECHANICAL_UNIT_GROUP")
+    let cab: Option<Vec<CabTask>> = sys.as_ref().map(|sys| {
+        sys.instances("CAB_TASKS")
+            .filter_map(|i| {
+                Some(CabTask {
+                    name: i.get("Name")?.to_string(),
+                    motion: i.has("MotionTask"),
+                    group: i.get("UseMechanicalUnitGroup").map(str::to_string),
+                    line: i.line,
+                })
+            })
+            .collect()
+    });
+    // Mechanical unit groups are SYS.cfg's (`-Name "rob1" -Robot "ROB_1" -MechanicalUnit_1
+    // "TRACK_1"`, as ABB's abb_librws reads them); MOC.cfg spellings are read too. A group's
+    // robot is a mechanical unit, whose `-use_robot` (MOC.cfg MECHANICAL_UNIT) is the ROBOT.
+    let unit_robot = |unit: &str| -> String {
+        moc.instances("MECHANICAL_UNIT")
+            .find(|i| i.get("name").is_some_and(|n| n.eq_ignore_ascii_case(unit)))
+            .and_then(|i| i.get("use_robot"))
+            .filter(|r| !r.trim().is_empty())
+            .unwrap_or(unit)
+            .to_string()
+    };
+    let groups: Vec<(String, Option<String>, Vec<String>)> = sys
+        .iter()
+        .flat_map(|c| c.instances("MECHANICAL_UNIT_GROUP"))
+        .chain(moc.instances("MECHANICAL_UNIT_GROUP"))
         .filter_map(|i| {
             let units = (1..=6)
-                .filter_map(|k| i.get(&format!("mech_unit_{k}")).map(str::to_string))
+                .filter_map(|k| {
+                    i.get(&format!("MechanicalUnit_{k}"))
+                        .or_else(|| i.get(&format!("mech_unit_{k}")))
+                })
+                .filter(|u| !u.trim().is_empty())
+                .map(str::to_string)
                 .collect();
             Some((
                 i.get("name")?.to_string(),
-                i.get("robot").map(str::to_string),
+                i.get("robot")
+                    .filter(|r| !r.trim().is_empty())
+                    .map(unit_robot),
                 units,
             ))
         })
@@ -872,7 +898,7 @@ pub fn task_placement(
         }
         Some(TaskDrive::NoRobot { group }) => {
             return Err(format!(
-                "backup {root}: task {}: its mechanical unit group \"{group}\" holds no robot (MOC.cfg MECHANICAL_UNIT_GROUP has no -robot): it moves no robot",
+                "backup {root}: task {}: its mechanical unit group \"{group}\" holds no robot (its MECHANICAL_UNIT_GROUP has no -Robot): it moves no robot",
                 task.label()
             ));
         }

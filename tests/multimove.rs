@@ -61,8 +61,10 @@ fn module(name: &str, preset: &str, n: usize, eax_a: Option<f64>) -> String {
     lines.join("\r\n") + "\r\n"
 }
 
-/// Writes a MultiMove backup: one motion task per robot (group `robN`, with its gantry as
-/// `-mech_unit_1`), plus `background` tasks without `-MotionTask`.
+/// Writes a MultiMove backup: one motion task per robot (SYS.cfg group `robN`, with its gantry
+/// as `-MechanicalUnit_1`), plus `background` tasks without `-MotionTask`. The robots' mechanical
+/// units are named as their ROBOT instances except ROB_2's, which is `M2_ARM` (MOC.cfg
+/// MECHANICAL_UNIT `-use_robot` links them).
 fn multimove_backup(root: &Path, robs: &[Rob], background: &[(&str, &str)], targets: usize) {
     for d in ["SYSPAR", "BACKINFO"] {
         std::fs::create_dir_all(root.join(d)).unwrap();
@@ -75,11 +77,14 @@ fn multimove_backup(root: &Path, robs: &[Rob], background: &[(&str, &str)], targ
     );
     for (k, r) in robs.iter().enumerate() {
         let g = format!("rob{}", k + 1);
-        groups.push_str(&format!("\r\n      -name \"{g}\" -robot \"{}\"", r.unit));
+        groups.push_str(&format!(
+            "\r\n      -Name \"{g}\" -Robot \"{}\"",
+            arm_unit(r.unit)
+        ));
         if let Some(gantry) = r.gantry {
-            groups.push_str(&format!(" -mech_unit_1 \"{gantry}\""));
+            groups.push_str(&format!(" -MechanicalUnit_1 \"{gantry}\""));
         }
-        groups.push_str(" -use_motion_planner \"motion_planner_1\"\r\n");
+        groups.push_str(" -UseMotionPlanning \"motion_planning_1\"\r\n");
         robots_cfg.push_str(&format!(
             "\r\n      -name \"{}\" -use_robot_serial_number \"rob_{}\"\\\r\n      -use_robot_type \"{}\" -use_robot_calib \"r{}_uncalib\"",
             r.unit,
@@ -87,10 +92,13 @@ fn multimove_backup(root: &Path, robs: &[Rob], background: &[(&str, &str)], targ
             r.robot_type,
             k + 1
         ));
-        if let Some(gantry) = r.gantry {
-            robots_cfg.push_str(&format!(
-                "\\\r\n      -base_frame_coordinated \"{gantry}\" -base_frame_pos_z 1.5"
-            ));
+        // An empty -base_frame_coordinated is the default: not moved by another unit.
+        robots_cfg.push_str(&format!(
+            "\\\r\n      -base_frame_coordinated \"{}\"",
+            r.gantry.unwrap_or("")
+        ));
+        if r.gantry.is_some() {
+            robots_cfg.push_str(" -base_frame_pos_z 1.5");
         }
         robots_cfg.push_str("\r\n");
         cab.push_str(&format!(
@@ -130,7 +138,8 @@ fn multimove_backup(root: &Path, robs: &[Rob], background: &[(&str, &str)], targ
     for r in robs {
         units.push_str(&format!(
             "\r\n      -name \"{}\" -use_robot \"{}\" -standby_state  -activate_at_start_up\r\n",
-            r.unit, r.unit
+            arm_unit(r.unit),
+            r.unit
         ));
         if let Some(gantry) = r.gantry {
             units.push_str(&format!(
@@ -140,15 +149,21 @@ fn multimove_backup(root: &Path, robs: &[Rob], background: &[(&str, &str)], targ
     }
     std::fs::write(
         root.join("SYSPAR/MOC.cfg"),
-        format!("MOC:CFG_1.0:6:0::\r\n{groups}{units}{robots_cfg}#\r\n"),
+        format!("MOC:CFG_1.0:6:0::\r\n{units}{robots_cfg}#\r\n"),
     )
     .unwrap();
+    // Mechanical unit groups are SYS.cfg's, as ABB's abb_librws reads them.
     std::fs::write(
         root.join("SYSPAR/SYS.cfg"),
-        format!("SYS:CFG_1.0:6:0::\r\n{cab}#\r\n"),
+        format!("SYS:CFG_1.0:6:0::\r\n{cab}{groups}#\r\n"),
     )
     .unwrap();
     std::fs::write(root.join("BACKINFO/backinfo.txt"), info).unwrap();
+}
+
+/// The mechanical unit of ROBOT instance `unit`: its own name, except ROB_2's.
+fn arm_unit(unit: &str) -> &str {
+    if unit == "ROB_2" { "M2_ARM" } else { unit }
 }
 
 /// A calibration of `preset` from 40 simulated poses, written into `dir`.
