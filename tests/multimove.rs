@@ -566,3 +566,36 @@ fn a_folder_in_place_keeps_a_bak_per_module_and_json_covers_every_module() {
     assert_eq!(code, 1, "{err}");
     assert!(err.contains("already compensated"), "{err}");
 }
+
+/// A tree half-written by a killed run (`kill -9` leaves `.DIR.rapidfix-tmp-PID`) never shows as
+/// DIR, and the next run removes it.
+#[test]
+fn a_killed_tree_write_leaves_no_dir_and_the_next_run_cleans_up() {
+    let tmp = tempfile::tempdir().unwrap();
+    let root = tmp.path().join("cell");
+    two_robot_cell(&root);
+    let c120 = calibration("irb120", tmp.path());
+    // A process that has exited: its PID is free (not reused within this test).
+    let mut child = std::process::Command::new("true").spawn().unwrap();
+    let dead = child.id();
+    child.wait().unwrap();
+    let stale = tmp.path().join(format!(".out.rapidfix-tmp-{dead}"));
+    std::fs::create_dir_all(stale.join("RAPID/TASK1")).unwrap();
+    std::fs::write(stale.join("RAPID/TASK1/half.mod"), "MODULE half\n").unwrap();
+    let cal = format!("T_ROB1={}", c120.display());
+    let (code, out, err) = common::out(common::rapidfix().current_dir(tmp.path()).args([
+        "compensate",
+        "cell",
+        "--calibration",
+        &cal,
+        "--out-dir",
+        "out",
+    ]));
+    assert_eq!(code, 0, "{out}{err}");
+    assert!(err.contains("left by a run that was killed"), "{err}");
+    assert!(!stale.exists());
+    assert_eq!(
+        common::tree(&tmp.path().join("out")).len(),
+        common::tree(&root).len()
+    );
+}

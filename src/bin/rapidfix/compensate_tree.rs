@@ -291,6 +291,13 @@ fn write_tree(
         .file_name()
         .map(|n| n.to_string_lossy().into_owned())
         .unwrap_or_else(|| "out".into());
+    // What a killed run (kill -9) left beside DIR goes first.
+    for p in rapidfix::output_guard::remove_stale_temporaries(out_dir) {
+        eprintln!(
+            "rapidfix: removed {} (left by a run that was killed)",
+            p.display()
+        );
+    }
     let tmp = parent.join(format!(".{name}.rapidfix-tmp-{}", std::process::id()));
     let result = (|| -> Result<()> {
         for f in files_below(canon_root)? {
