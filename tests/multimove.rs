@@ -459,6 +459,18 @@ fn an_eight_task_gantry_backup_reads_and_fails_every_target_on_a_moving_base() {
     for k in 1..=8 {
         assert!(out.contains(&format!("== task TASK{k} (")), "{out}");
     }
+    assert!(
+        out.contains("task TASK2 (T_ROB2): drives ROB_2 \"ROB2_140_0.81_6\" (preset irb140); its base moves with GANTRY_2; its group also has GANTRY_2"),
+        "{out}"
+    );
+    assert!(
+        out.contains("task TASK5 (T_PLC): moves no robot (SYSPAR/SYS.cfg:"),
+        "{out}"
+    );
+    assert!(
+        out.contains("Cell.mod: 5 robtargets (5 reached by moves, 0 not), tools: tool0, wobjs: wobj0, with external axes: 5, modified at run time: 0"),
+        "{out}"
+    );
     let c140 = calibration("irb140", tmp.path());
     let cals: Vec<String> = (1..=4)
         .map(|k| format!("T_ROB{k}={}", c140.display()))

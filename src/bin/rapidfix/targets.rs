@@ -52,7 +52,7 @@ fn drive_text(task: &rapidfix::backup::Task, backups: &[rapidfix::backup::Backup
                 None => format!(": drives {unit}"),
             };
             if !other_units.is_empty() {
-                s.push_str(&format!(" with {}", other_units.join(", ")));
+                s.push_str(&format!("; its group also has {}", other_units.join(", ")));
             }
             s
         }
@@ -88,8 +88,13 @@ pub fn run(args: &TargetsArgs) -> anyhow::Result<()> {
         rapid::task::link(&mut modules);
         let several = tasks.len() > 1 || task.folder != "files";
         if several {
+            // With several backups, say whose task it is.
+            let whose = match rapidfix::backup::backup_of(task, &backups) {
+                Some(b) if backups.len() > 1 => format!("{}: ", b.root.display()),
+                _ => String::new(),
+            };
             summary.push_str(&format!(
-                "task {}{}\n",
+                "{whose}task {}{}\n",
                 task.label(),
                 drive_text(task, &backups)
             ));
