@@ -1052,6 +1052,26 @@ impl RowReducer {
     }
 }
 
+/// `a · b` with eight partial sums (a sequential sum cannot use SIMD lanes).
+#[inline]
+fn dot(a: &[f64], b: &[f64]) -> f64 {
+    let n = a.len().min(b.len());
+    let (a, b) = (&a[..n], &b[..n]);
+    let mut acc = [0.0f64; 8];
+    let (ca, cb) = (a.chunks_exact(8), b.chunks_exact(8));
+    let (ra, rb) = (ca.remainder(), cb.remainder());
+    for (x, y) in ca.zip(cb) {
+        for k in 0..8 {
+            acc[k] += x[k] * y[k];
+        }
+    }
+    let mut tail = 0.0;
+    for (x, y) in ra.iter().zip(rb) {
+        tail += x * y;
+    }
+    ((acc[0] + acc[4]) + (acc[1] + acc[5])) + ((acc[2] + acc[6]) + (acc[3] + acc[7])) + tail
+}
+
 /// [`RowReducer`] for the Levenberg-Marquardt passes: the same reduction, but each block of
 /// rows is stored column by column and eliminated below `R` by Householder reflections that
 /// touch only row `j` of `R` and the block (the rest of `R`'s column `j` is already zero), so
@@ -1102,7 +1122,7 @@ impl BlockReducer {
         for j in 0..n {
             let (head, tail) = self.blk.split_at_mut((j + 1) * REDUCER_BLOCK);
             let vj = &head[j * REDUCER_BLOCK..j * REDUCER_BLOCK + k];
-            let sigma: f64 = vj.iter().map(|v| v * v).sum();
+            let sigma = dot(vj, vj);
             if sigma == 0.0 {
                 continue;
             }
@@ -1115,15 +1135,13 @@ impl BlockReducer {
             self.r[j * n + j] = alpha;
             for l in j + 1..n {
                 let col = &mut tail[(l - j - 1) * REDUCER_BLOCK..(l - j - 1) * REDUCER_BLOCK + k];
-                let dot: f64 = vj.iter().zip(col.iter()).map(|(a, b)| a * b).sum();
-                let f = beta * (v0 * self.r[l * n + j] + dot);
+                let f = beta * (v0 * self.r[l * n + j] + dot(vj, col));
                 self.r[l * n + j] -= f * v0;
                 for (x, a) in col.iter_mut().zip(vj) {
                     *x -= f * a;
                 }
             }
-            let dot: f64 = vj.iter().zip(self.rhs.iter()).map(|(a, b)| a * b).sum();
-            let f = beta * (v0 * self.c[j] + dot);
+            let f = beta * (v0 * self.c[j] + dot(vj, &self.rhs));
             self.c[j] -= f * v0;
             for (x, a) in self.rhs.iter_mut().zip(vj) {
                 *x -= f * a;
