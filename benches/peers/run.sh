@@ -23,27 +23,28 @@ B=target/release/rapidfix
 W=target/peers-data
 mkdir -p "$W"
 # The data (the recipe): simulated IRB 140, Table 3.5 truth, default noise, seed 1.
-$B simulate -o "$W/m10k.csv" --points 10000 --seed 1 --force > /dev/null
-$B simulate -o "$W/m1k.csv" --points 1000 --seed 1 --force > /dev/null
+$B simulate -o "$W/m10k.csv" --points 10000 --seed 1 --force > /dev/null 2>&1
+$B simulate -o "$W/m1k.csv" --points 1000 --seed 1 --force > /dev/null 2>&1
 $B model show irb140 > "$W/irb140.json"
 
-echo "# $(date -u '+%Y-%m-%d %H:%M UTC'), $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | xargs), $(nproc) cores"
+echo "# $(date -u '+%Y-%m-%d %H:%M UTC'), $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | xargs), $(nproc --all) cores"
 echo "# $("$PY" -c 'import numpy, scipy, roboticstoolbox as r; print("numpy", numpy.__version__, "scipy", scipy.__version__, "roboticstoolbox", r.__version__)'), OPENBLAS_NUM_THREADS=1"
 echo "# load before: $(cut -d' ' -f1-3 /proc/loadavg)"
 
 now() { date +%s.%N; }
+div() { awk -v a="$1" -v b="$2" 'BEGIN { printf "%.6f", a / b }'; }
 median() { sort -g | awk '{a[NR]=$1} END {print (NR%2 ? a[(NR+1)/2] : (a[NR/2]+a[NR/2+1])/2)}'; }
 # row NAME "RAPIDFIX COMMAND" "PEER COMMAND": interleaved REPS runs of both, medians, ratio.
 row() {
     local name=$1 a=$2 b=$3 ta=() tb=() t
     for _ in $(seq "$REPS"); do
-        t=$(now); eval "$a" > /dev/null; ta+=("$(echo "$(now) - $t" | bc -l)")
-        t=$(now); eval "$b" > /dev/null; tb+=("$(echo "$(now) - $t" | bc -l)")
+        t=$(now); eval "$a" > /dev/null; ta+=("$(awk -v a="$(now)" -v b="$t" 'BEGIN { print a - b }')")
+        t=$(now); eval "$b" > /dev/null; tb+=("$(awk -v a="$(now)" -v b="$t" 'BEGIN { print a - b }')")
     done
     local ma mb
     ma=$(printf '%s\n' "${ta[@]}" | median)
     mb=$(printf '%s\n' "${tb[@]}" | median)
-    printf '| %s | %.3f s | %.3f s | %.1fx | %s |\n' "$name" "$ma" "$mb" "$(echo "$mb / $ma" | bc -l)" "$(cut -d' ' -f1 /proc/loadavg)"
+    printf '| %s | %.3f s | %.3f s | %.1fx | %s |\n' "$name" "$ma" "$mb" "$(div "$mb" "$ma")" "$(cut -d' ' -f1 /proc/loadavg)"
 }
 REF="$PY benches/peers/numpy_reference.py --model $W/irb140.json"
 echo
@@ -72,12 +73,12 @@ cargo bench -q --bench ik_fk -- 200000 > "$W/ik_fk.txt"
 get() { awk -v k="$1" '$1 == k {print $2}' "$2"; }
 printf '| %s | %.3g /s | %.3g /s | %.1fx |\n' "FK (rapidfix Ik::fk_flange vs rtb ETS.fkine, batch)" \
     "$(get fk_per_s "$W/ik_fk.txt")" "$(get fk_per_s "$W/rtb.txt")" \
-    "$(echo "$(get fk_per_s "$W/ik_fk.txt") / $(get fk_per_s "$W/rtb.txt")" | bc -l)"
+    "$(div "$(get fk_per_s "$W/ik_fk.txt")" "$(get fk_per_s "$W/rtb.txt")")"
 printf '| %s | %.3g /s | %.3g /s | %.1fx |\n' "IK one branch (Ik::nearest_on_branch vs rtb ik_LM)" \
     "$(get ik_branch_per_s "$W/ik_fk.txt")" "$(get ik_per_s "$W/rtb.txt")" \
-    "$(echo "$(get ik_branch_per_s "$W/ik_fk.txt") / $(get ik_per_s "$W/rtb.txt")" | bc -l)"
+    "$(div "$(get ik_branch_per_s "$W/ik_fk.txt")" "$(get ik_per_s "$W/rtb.txt")")"
 printf '| %s | %.3g /s | %.3g /s | %.1fx |\n' "IK all 8 branches (Ik::nearest vs rtb ik_LM)" \
     "$(get ik_all_per_s "$W/ik_fk.txt")" "$(get ik_per_s "$W/rtb.txt")" \
-    "$(echo "$(get ik_all_per_s "$W/ik_fk.txt") / $(get ik_per_s "$W/rtb.txt")" | bc -l)"
+    "$(div "$(get ik_all_per_s "$W/ik_fk.txt")" "$(get ik_per_s "$W/rtb.txt")")"
 cat "$W/ik_fk.txt" "$W/rtb.txt" | sed 's/^/# /'
 echo "# load after: $(cut -d' ' -f1-3 /proc/loadavg)"

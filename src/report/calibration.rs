@@ -287,7 +287,7 @@ pub fn calibration_report(inp: &CalibrationInput<'_>) -> Report {
             data: f42,
             file: "fig_4_2_lm_iterations.csv".into(),
             caption: format!(
-                "Models with exact redundancies creep along their null space up to the iteration limit ({}).",
+                "Models with exact redundancies creep along their null space (the cost still falls slowly) up to the iteration limit, unless the cost stalls first (less than a relative 1e-9 over 3 iterations) ({}).",
                 cal.table
                     .first()
                     .and_then(|r| r.lm_iterations)
