@@ -1169,6 +1169,38 @@ mod tests {
     use super::*;
 
     #[test]
+    fn stall_test_stops_a_creeping_run_near_where_the_limit_would() {
+        // All 30 parameters of the IRB 140 (exact redundancies): LM creeps along the null
+        // space to the iteration limit; with a stall test of 1e-4 over 3 iterations it stops
+        // early with `Stalled`, at a cost within that fraction of the 50-iteration run's.
+        let m = crate::robots::irb140();
+        let c = crate::simulation::table35_campaign(&m, 200, 3);
+        let problem = Problem {
+            model: &m,
+            pre: Pose::identity(),
+            joints: &c.joints,
+            measured: &c.measured,
+            sigma: None,
+        };
+        let all: Vec<usize> = (0..m.n_params()).collect();
+        let full = levenberg_marquardt(&problem, &m.nominal, &all, &LmOptions::default());
+        assert_eq!(full.termination, Termination::IterationLimit);
+        let opts = LmOptions {
+            stall_window: 3,
+            stall_rel_tol: 1e-4,
+            ..LmOptions::default()
+        };
+        let stalled = levenberg_marquardt(&problem, &m.nominal, &all, &opts);
+        assert_eq!(stalled.termination, Termination::Stalled);
+        assert!(stalled.iterations >= 3 && stalled.iterations < 50);
+        let cost = |r: &LmResult| r.residuals.iter().map(|e| e.norm_squared()).sum::<f64>();
+        let (a, b) = (cost(&stalled), cost(&full));
+        assert!(a >= b && a - b < 1e-3 * b, "{a} vs {b}");
+        // Off by default: the same run as without the field.
+        assert_eq!(LmOptions::default().stall_window, 0);
+    }
+
+    #[test]
     fn block_reducer_matches_a_dense_qr() {
         // 2500 rows (three blocks) of a badly scaled 7-column problem.
         let (m, n) = (2500, 7);
