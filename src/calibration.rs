@@ -758,6 +758,7 @@ pub fn calibrate_poses(
             extra: &extra,
             tcp,
         }),
+        compliance: None,
     };
     let registration = if opts.fit_tool_start {
         let (p, reg) = fit_tool_and_registration(&problem, &start, tcp, point_names.len());
@@ -1284,6 +1285,7 @@ fn explain(
             tool_of_row: &tool_rows,
             ..t
         }),
+        compliance: None,
     };
     let structural = analyse_pose_keeping(&sp, start, candidates, &[], rot_weight, opts).removed;
     let tool_t: Vec<usize> = model
@@ -1409,6 +1411,7 @@ pub fn base_and_tool_fit(
             extra: &extra,
             tcp: model.tcp_translation_params().unwrap_or([0; 3]),
         }),
+        compliance: None,
     };
     let res = levenberg_marquardt_pose(&problem, &cal.registered_nominal, &free, &opts.lm);
     Ok(res.params)
@@ -1685,6 +1688,9 @@ pub struct CalibrationRun {
     pub merged: usize,
     /// Warnings of the pipeline (the calibration's own are in `cal.warnings`).
     pub warnings: Vec<String>,
+    /// The held-out rows of a hold-out split or validation file (for later stages, e.g. the
+    /// compliance figures side by side).
+    pub test: Option<PoseSet>,
 }
 
 /// Distances (mm) and, with orientations, rotation angles (rad) of every row of `data`
@@ -1717,6 +1723,7 @@ pub fn row_errors(
             extra: &extra,
             tcp: cal.model.tcp_translation_params().unwrap_or([0; 3]),
         }),
+        compliance: None,
     };
     let (pos, rot) = problem.residuals(params);
     Ok((
@@ -1978,6 +1985,7 @@ pub fn run_with_progress(
         before_rejection,
         merged,
         warnings,
+        test: test_owned.map(|(t, _)| t),
     })
 }
 

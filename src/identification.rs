@@ -172,6 +172,7 @@ impl Problem<'_> {
             sigma: self.sigma,
             orientation: None,
             tools: None,
+            compliance: None,
         }
     }
 }
@@ -219,12 +220,52 @@ pub struct PoseProblem<'a> {
     pub orientation: Option<OrientationData<'a>>,
     /// Several reflectors per pose.
     pub tools: Option<ToolAssignment<'a>>,
+    /// Joint compliance terms ([`crate::compliance`]): coefficients appended to the extended
+    /// vector that deflect the joints, `q_j + Σ_t x_t · g_t(pose)`.
+    pub compliance: Option<ComplianceRows<'a>>,
+}
+
+/// Joint-compliance terms of a [`PoseProblem`]: term `t` adds `params[param] · g_t(i)` to the
+/// joint `joint` of pose `i`, with the regressor `g_t(i)` (a gravity torque, N·m) fixed per pose.
+/// Its Jacobian column is the joint's own column times `g_t(i)` (exact: the joint's `Rz`
+/// parameter and the joint variable enter the chain as one sum).
+#[derive(Debug, Clone, Copy)]
+pub struct ComplianceRows<'a> {
+    /// Per term: (joint index 0–5, parameter index of that joint's `Rz` op, index of the
+    /// coefficient in the extended vector).
+    pub terms: &'a [(usize, usize, usize)],
+    /// Regressors, row-major: `regressors[i * terms.len() + t]`.
+    pub regressors: &'a [f64],
+}
+
+impl ComplianceRows<'_> {
+    /// The deflected joints of pose `i` for the extended parameters.
+    #[inline]
+    pub fn joints(&self, params: &[f64], q: &[f64; 6], i: usize) -> [f64; 6] {
+        let nt = self.terms.len();
+        let mut out = *q;
+        for (t, &(j, _, p)) in self.terms.iter().enumerate() {
+            out[j] += params[p] * self.regressors[i * nt + t];
+        }
+        out
+    }
 }
 
 impl PoseProblem<'_> {
     /// Length of the parameter vector (model parameters + extra tool translations).
     pub fn n_total(&self) -> usize {
-        self.model.n_params() + self.tools.map(|t| 3 * t.extra.len()).unwrap_or(0)
+        self.model.n_params()
+            + self.tools.map(|t| 3 * t.extra.len()).unwrap_or(0)
+            + self.compliance.map(|c| c.terms.len()).unwrap_or(0)
+    }
+
+    /// The joints of pose `i` as the chain sees them (deflected by the compliance terms).
+    #[inline]
+    fn row_joints(&self, params: &[f64], i: usize) -> [f64; 6] {
+        match &self.compliance {
+            Some(c) => c.joints(params, &self.joints[i], i),
+            None => self.joints[i],
+        }
     }
 
     /// Rows per pose (3, or 6 with orientation).
@@ -253,7 +294,8 @@ impl PoseProblem<'_> {
     pub fn predict_pose(&self, params: &[f64], i: usize) -> Pose {
         let mut buf = Vec::new();
         let p = self.row_params(params, i, &mut buf);
-        self.pre.compose(&self.model.fk(p, &self.joints[i]))
+        self.pre
+            .compose(&self.model.fk(p, &self.row_joints(params, i)))
     }
 
     /// Position residuals (mm) and, with orientation data, orientation errors (rad).
@@ -264,7 +306,9 @@ impl PoseProblem<'_> {
         let mut buf = Vec::new();
         for i in 0..m {
             let p = self.row_params(params, i, &mut buf);
-            let pose = self.pre.compose(&self.model.fk(p, &self.joints[i]));
+            let pose = self
+                .pre
+                .compose(&self.model.fk(p, &self.row_joints(params, i)));
             pos.push(self.measured[i] - pose.t);
             if let (Some(o), Some(r)) = (&self.orientation, rot.as_mut()) {
                 r.push(rotation_error(&o.measured[i], &pose.r));
@@ -325,7 +369,8 @@ impl PoseProblem<'_> {
         let rows = if orientation { 6 } else { 3 };
         let mut buf = Vec::new();
         let p = self.row_params(params, i, &mut buf);
-        let tcp = self.model.jacobian(p, &self.joints[i], orientation, one);
+        let q = self.row_joints(params, i);
+        let tcp = self.model.jacobian(p, &q, orientation, one);
         out.clear();
         out.resize(rows * nt, 0.0);
         for blk in 0..rows / 3 {
@@ -351,6 +396,9 @@ impl PoseProblem<'_> {
                     out[r * nt + t.tcp[k]] = 0.0;
                 }
             }
+        }
+        if let Some(c) = &self.compliance {
+            append_compliance_columns(c, i, rows, nt, out);
         }
         self.pre.compose(&tcp)
     }
@@ -431,6 +479,24 @@ impl PoseProblem<'_> {
         self.for_each_row(params, free, |row, b| red.push(row, b));
         let (r, c, _) = red.finish();
         (r, c)
+    }
+}
+
+/// The compliance coefficients' Jacobian columns of pose `i`: the deflected joint's column
+/// (its `Rz` parameter's, already in `out`) times the term's regressor.
+fn append_compliance_columns(
+    c: &ComplianceRows<'_>,
+    i: usize,
+    rows: usize,
+    nt: usize,
+    out: &mut [f64],
+) {
+    let n_terms = c.terms.len();
+    for (t, &(_, theta, p)) in c.terms.iter().enumerate() {
+        let g = c.regressors[i * n_terms + t];
+        for r in 0..rows {
+            out[r * nt + p] = out[r * nt + theta] * g;
+        }
     }
 }
 

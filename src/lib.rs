@@ -17,6 +17,7 @@
 //! | simulated robots and measurements (SPEC §5) | [`simulation`] |
 //! | the whole calibration pipeline | [`calibration`] |
 //! | Pose Redefinition of targets, gauge, verification | [`compensation`] |
+//! | gravity compliance of joints 2, 3: mass tables, torques, payloads | [`compliance`] |
 //! | the pre-deployment verdict on a program (`rapidfix check`) | [`check`] |
 //! | measurement planning: pose selection by observability, RAPID module | [`planning`] |
 //! | text reports; HTML report directories with charts and CSV | [`report`] |
@@ -31,6 +32,7 @@ pub mod backup;
 pub mod calibration;
 pub mod check;
 pub mod compensation;
+pub mod compliance;
 pub mod dh;
 pub mod fsutil;
 pub mod identifiability;

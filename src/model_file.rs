@@ -30,6 +30,13 @@ pub const MODEL_FORMAT: &str = "rapidfix-model";
 /// frame as tool0 (cf6 two quadrants off on ABB robots) and are refused, never converted.
 pub const FORMAT_VERSION: u64 = 2;
 
+/// The version of calibration files that carry joint compliance (a `compliance` section,
+/// [`crate::compliance`]). Files without compliance are still written as version 2, so readers
+/// that know version 2 only keep reading them; a version-2 reader refuses version 3, which it
+/// could not apply (it would compensate without the deflection). This rapidfix reads both, and
+/// refuses a version-2 file with a `compliance` key.
+pub const COMPLIANCE_FORMAT_VERSION: u64 = 3;
+
 /// An error in a model or calibration file.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 #[error("{file}: {}{message}", key.as_ref().map(|k| format!("key '{k}': ")).unwrap_or_default())]
@@ -171,7 +178,17 @@ pub fn from_document(doc: Value, file: &str) -> Result<LoadedModel, ModelFileErr
         }
     }
     match obj.get("version") {
-        Some(v) if v.as_u64() == Some(FORMAT_VERSION) => {}
+        Some(v) if v.as_u64() == Some(FORMAT_VERSION) => {
+            if obj.contains_key("compliance") {
+                return Err(err(
+                    "compliance",
+                    format!(
+                        "a version-{FORMAT_VERSION} file cannot carry joint compliance: files with a 'compliance' section are version {COMPLIANCE_FORMAT_VERSION}; re-run `rapidfix calibrate --compliance`"
+                    ),
+                ));
+            }
+        }
+        Some(v) if v.as_u64() == Some(COMPLIANCE_FORMAT_VERSION) => {}
         Some(v) if v.as_u64() == Some(1) => {
             return Err(err(
                 "version",
@@ -181,7 +198,9 @@ pub fn from_document(doc: Value, file: &str) -> Result<LoadedModel, ModelFileErr
         Some(v) => {
             return Err(err(
                 "version",
-                format!("{v} is not a version this rapidfix reads ({FORMAT_VERSION})"),
+                format!(
+                    "{v} is not a version this rapidfix reads ({FORMAT_VERSION}, or {COMPLIANCE_FORMAT_VERSION} with joint compliance)"
+                ),
             ));
         }
         None => {
@@ -772,6 +791,8 @@ pub struct CalibrationFile {
     pub identified: Vec<String>,
     /// `information_matrix.matrix` over the model's parameters, in model order.
     pub information: nalgebra::DMatrix<f64>,
+    /// Joint compliance (version 3 files with a `compliance` section).
+    pub compliance: Option<crate::compliance::CalibratedCompliance>,
     /// The whole document.
     pub document: Value,
 }
@@ -825,11 +846,27 @@ impl CalibrationFile {
         })?;
         check_plausible(&model, &parameters).map_err(|(key, m)| err(&key, m))?;
         let information = information_matrix(&doc, &model).map_err(|(key, m)| err(&key, m))?;
+        let compliance = match doc.get("compliance") {
+            None if doc.get("version").and_then(Value::as_u64) == Some(COMPLIANCE_FORMAT_VERSION) => {
+                return Err(err(
+                    "compliance",
+                    format!(
+                        "missing: a version-{COMPLIANCE_FORMAT_VERSION} calibration carries joint compliance; re-run `rapidfix calibrate`"
+                    ),
+                ));
+            }
+            None => None,
+            Some(c) => Some(
+                crate::compliance::CalibratedCompliance::from_json(c, &model)
+                    .map_err(|(key, m)| err(&key, m))?,
+            ),
+        };
         Ok(CalibrationFile {
             model,
             parameters,
             identified,
             information,
+            compliance,
             document: doc,
         })
     }

@@ -130,6 +130,14 @@ pub struct CalibrateArgs {
     /// warning and kept).
     #[arg(long)]
     reject_outliers: bool,
+    /// Model the gravity compliance of these joints (`j2,j3`): Δq_j = c_j·τ_j(q, payload),
+    /// admitted by k-fold cross-validation (--folds), never by the condition-number loop.
+    #[arg(long, value_name = "j2,j3", value_parser = compliance_joints)]
+    compliance: Option<ComplianceJoints>,
+    /// The measuring tool's payload during the measurements: mass kg and centre of gravity
+    /// cx,cy,cz in mm in tool0 (default 0 kg).
+    #[arg(long, value_name = "KG,CX,CY,CZ", requires = "compliance", allow_hyphen_values = true, value_parser = rapidfix::compliance::Payload::parse)]
+    payload: Option<rapidfix::compliance::Payload>,
 }
 
 /// `--k-max`: a condition number above 1.
@@ -420,7 +428,20 @@ pub fn run(a: &CalibrateArgs) -> Result<()> {
         e => anyhow::Error::new(e),
     });
     let result = result.with_context(|| format!("calibrating from {source}"))?;
-    let cal = &result.cal;
+    let compliance = match &a.compliance {
+        None => None,
+        Some(joints) => Some(compliance_stage(a, &joints.0, &model, &result)?),
+    };
+    let cal_with;
+    let cal = match &compliance {
+        Some(c) => {
+            let mut k = result.cal.clone();
+            k.params = c.fit.params.clone();
+            cal_with = k;
+            &cal_with
+        }
+        None => &result.cal,
+    };
     let mut warnings = cal.warnings.clone();
     warnings.extend(result.warnings.iter().cloned());
     let outlier_json: Vec<serde_json::Value> = result
@@ -480,7 +501,10 @@ pub fn run(a: &CalibrateArgs) -> Result<()> {
     }
     provenance.insert("fit_tool_start".into(), json!(a.fit_tool_start));
     extra.insert("provenance".into(), serde_json::Value::Object(provenance));
-    let doc = model_file::calibration_document(cal, extra);
+    let mut doc = model_file::calibration_document(cal, extra);
+    if let Some(c) = &compliance {
+        rapidfix::compliance::write_into(&mut doc, &c.fit, &c.payload_note);
+    }
     let text = serde_json::to_string_pretty(&doc)? + "\n";
     let new_output = !a.output.exists();
     fsutil::write_atomic(&a.output, text.as_bytes())
@@ -544,6 +568,7 @@ pub fn run(a: &CalibrateArgs) -> Result<()> {
             "validation": validation_json,
             "outliers": outlier_json,
             "before_outlier_rejection": result.before_rejection,
+            "compliance": compliance.as_ref().map(|c| c.json()),
             "warnings": warnings,
         });
         outln!(out, "{}", serde_json::to_string_pretty(&summary)?);
@@ -562,6 +587,10 @@ pub fn run(a: &CalibrateArgs) -> Result<()> {
         truth_dev.as_deref(),
         &row_name,
     );
+    if let Some(c) = &compliance {
+        out.push('\n');
+        c.print(&mut out);
+    }
     out.push('\n');
     outln!(out, "wrote {}", a.output.display());
     if let Some(dir) = &a.report {
@@ -812,5 +841,181 @@ fn pose_set(m: measurements::Measurements, measured: Vec<nalgebra::Vector3<f64>>
         orientations: m.orientations,
         sigma_rot: m.sigma_rot_rad,
         points: m.point_names,
+    }
+}
+
+/// Joints of `--compliance` (0-based).
+#[derive(Debug, Clone)]
+pub struct ComplianceJoints(Vec<usize>);
+
+fn compliance_joints(s: &str) -> Result<ComplianceJoints, String> {
+    rapidfix::compliance::parse_joints(s).map(ComplianceJoints)
+}
+
+/// The compliance stage's result and its figures for the report.
+struct ComplianceStage {
+    fit: rapidfix::compliance::ComplianceFit,
+    payload_note: String,
+    table_note: String,
+    /// Held-out (hold-out split or validation file): geometric and with compliance, mm.
+    held_out: Option<(rapidfix::stats::ErrorStats, rapidfix::stats::ErrorStats)>,
+}
+
+fn compliance_stage(
+    a: &CalibrateArgs,
+    joints: &[usize],
+    model: &Model,
+    result: &CalibrationRun,
+) -> Result<ComplianceStage> {
+    use rapidfix::compliance::{self, ComplianceOptions, MassTable, Payload};
+    let table = crate::common::load_mass_table(&a.model)?;
+    let payload = a.payload.unwrap_or(Payload::NONE);
+    let payload_note = match a.payload {
+        Some(p) => format!("measuring payload {} (--payload)", p.describe()),
+        None => "measuring payload 0 kg (default; --payload kg,cx,cy,cz gives the reflector's)"
+            .to_string(),
+    };
+    let table_note = match &table {
+        Some(MassTable {
+            source, estimated, ..
+        }) => format!(
+            "gravity torques from the mass table{}: {source}",
+            if *estimated { " (estimated)" } else { "" }
+        ),
+        None => format!(
+            "model '{}' has no mass table (link_masses): a torque basis of unit weights; it calibrates but cannot transfer to another payload",
+            model.name
+        ),
+    };
+    let cal = &result.cal;
+    let opts = ComplianceOptions {
+        joints: joints.to_vec(),
+        payload,
+        folds: a.folds,
+        mm_per_rad: a.mm_per_rad,
+        lm: rapidfix::identification::LmOptions {
+            marquardt_scaling: a.marquardt,
+            ..Default::default()
+        },
+    };
+    let fit = compliance::fit(cal, &result.train.view(), table.as_ref(), &opts)
+        .context("--compliance")?;
+    let held_out = result.test.as_ref().map(|t| {
+        let v = t.view();
+        (
+            compliance::held_out(&cal.model, &cal.params, None, &v, &payload),
+            compliance::held_out(
+                &cal.model,
+                &fit.params,
+                fit.calibrated.as_ref(),
+                &v,
+                &payload,
+            ),
+        )
+    });
+    Ok(ComplianceStage {
+        fit,
+        payload_note,
+        table_note,
+        held_out,
+    })
+}
+
+impl ComplianceStage {
+    fn print(&self, out: &mut String) {
+        let f = &self.fit;
+        let names: Vec<String> = f.requested.terms.iter().map(|t| t.name.clone()).collect();
+        outln!(out, "Joint compliance ({}):", names.join(", "));
+        outln!(out, "  {}", self.table_note);
+        outln!(out, "  {}", self.payload_note);
+        if f.folds == 0 {
+            outln!(
+                out,
+                "  too few distinct poses for {}-fold cross-validation: no coefficient admitted",
+                f.cv.len().max(2)
+            );
+        } else {
+            outln!(
+                out,
+                "  admission: {}-fold cross-validation over distinct poses (held-out RMS / max, mm)",
+                f.folds
+            );
+            for r in &f.cv {
+                let label = if r.joints.is_empty() {
+                    "geometric only".to_string()
+                } else {
+                    format!(
+                        "+ {}",
+                        r.joints
+                            .iter()
+                            .map(|j| format!("j{j}"))
+                            .collect::<Vec<_>>()
+                            .join(", ")
+                    )
+                };
+                outln!(
+                    out,
+                    "    {label:<16} {:.4} / {:.4}{}",
+                    r.held_out.rms_mm,
+                    r.held_out.max_mm,
+                    if r.chosen { "   <- chosen" } else { "" }
+                );
+            }
+        }
+        match &f.calibrated {
+            None => outln!(
+                out,
+                "  no compliance coefficient admitted (cross-validation does not say it helps): the calibration is geometric only"
+            ),
+            Some(c) => {
+                for ((t, v), s) in c.model.terms.iter().zip(&c.coefficients).zip(&c.std_dev) {
+                    let sd = s.map(|s| format!(" ± {s:.3e}")).unwrap_or_default();
+                    if t.point.is_none() && *v > 0.0 {
+                        let (k, ks) = rapidfix::compliance::stiffness(*v, *s);
+                        let ks = ks.map(|s| format!(" ± {s:.3e}")).unwrap_or_default();
+                        outln!(
+                            out,
+                            "  {} = {v:.4e}{sd} rad/(N·m) (1σ): stiffness 1/{} = {k:.4e}{ks} N·m/rad",
+                            t.name,
+                            t.name
+                        );
+                    } else {
+                        outln!(out, "  {} = {v:.4e}{sd} rad/(N·m) (1σ)", t.name);
+                    }
+                }
+                outln!(
+                    out,
+                    "  training residual RMS: geometric {:.4} mm, with compliance {:.4} mm",
+                    f.residual_geometric.rms_mm,
+                    f.residual.rms_mm
+                );
+            }
+        }
+        if let Some((g, c)) = &self.held_out {
+            outln!(
+                out,
+                "  held-out (RMS / max): geometric {:.4} / {:.4} mm, with compliance {:.4} / {:.4} mm",
+                g.rms_mm,
+                g.max_mm,
+                c.rms_mm,
+                c.max_mm
+            );
+        }
+    }
+
+    fn json(&self) -> serde_json::Value {
+        let f = &self.fit;
+        json!({
+            "requested": f.requested.terms.iter().map(|t| t.name.clone()).collect::<Vec<_>>(),
+            "torques": self.table_note,
+            "payload": self.payload_note,
+            "folds": f.folds,
+            "table": f.cv,
+            "admitted": f.calibrated.as_ref().map(|c| c.to_json()),
+            "residual_geometric_mm": f.residual_geometric,
+            "residual_mm": f.residual,
+            "held_out_geometric_mm": self.held_out.as_ref().map(|h| h.0),
+            "held_out_mm": self.held_out.as_ref().map(|h| h.1),
+        })
     }
 }

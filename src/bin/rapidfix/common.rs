@@ -28,6 +28,17 @@ pub fn load_model(spec: &str) -> Result<Model> {
     Ok(model)
 }
 
+/// The mass table of `--model`: a preset's ([`rapidfix::compliance::preset_table`]), or a model
+/// file's `link_masses` (else the table of the preset its `robot` names); `None` without one.
+pub fn load_mass_table(spec: &str) -> Result<Option<rapidfix::compliance::MassTable>> {
+    if let Ok(m) = robots::lookup(spec) {
+        return Ok(rapidfix::compliance::preset_table(&m.name));
+    }
+    let loaded = model_file::load(Path::new(spec))?;
+    rapidfix::compliance::MassTable::of_document(&loaded.document)
+        .map_err(|(key, m)| anyhow::anyhow!("{spec}: key '{key}': {m}"))
+}
+
 /// `N` comma-separated finite numbers; the message does not name the flag.
 fn numbers<const N: usize>(s: &str) -> std::result::Result<[f64; N], String> {
     let parts: Vec<&str> = s.split(',').map(str::trim).collect();
