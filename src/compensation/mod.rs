@@ -28,6 +28,7 @@ pub mod program;
 pub mod uncertainty;
 
 use crate::calibration::{CalibrationError, base_params, base_pose};
+use crate::compliance::{CalibratedCompliance, Payload};
 use crate::ik::{ConfData, ConfOptions, Ik, IkError, IkSolution, Singularity};
 use crate::kinematics::{CompileEnd, CompiledChain, Model, OpKind, Pose};
 use nalgebra::Vector3;
@@ -257,6 +258,10 @@ pub struct Compensator {
     /// End of the calibrated chain → the measured point's frame (a pure rotation).
     point_turn: Pose,
     opts: CompensationOptions,
+    /// Joint compliance of the real robot ([`crate::compliance`]), when calibrated.
+    compliance: Option<std::sync::Arc<CalibratedCompliance>>,
+    /// The payload the real robot carries (the program tool's loaddata).
+    payload: Payload,
 }
 
 impl Compensator {
@@ -316,7 +321,57 @@ impl Compensator {
             measuring_tool,
             point_turn,
             opts,
+            compliance: None,
+            payload: Payload::NONE,
         })
+    }
+
+    /// The same compensator with the real robot's joint compliance: every real pose is taken at
+    /// the deflected joints `q + Δq(q, payload)` ([`Compensator::for_payload`] sets the payload).
+    pub fn with_compliance(mut self, compliance: CalibratedCompliance) -> Compensator {
+        self.compliance = Some(std::sync::Arc::new(compliance));
+        self
+    }
+
+    /// A copy carrying `payload` (mass, cog in tool0): the deflection of the real robot follows
+    /// it. Without compliance the copy behaves exactly as `self`.
+    pub fn for_payload(&self, payload: Payload) -> Compensator {
+        let mut c = self.clone();
+        c.payload = payload;
+        c
+    }
+
+    /// The joint compliance, when the calibration has one.
+    pub fn compliance(&self) -> Option<&CalibratedCompliance> {
+        self.compliance.as_deref()
+    }
+
+    /// The payload the real robot is taken to carry.
+    pub fn payload(&self) -> Payload {
+        self.payload
+    }
+
+    /// The joints the real robot's chain takes at commanded joints `q` (deflected by gravity
+    /// when the calibration has compliance).
+    #[inline]
+    fn real_joints(&self, q: &[f64; 6]) -> [f64; 6] {
+        match &self.compliance {
+            Some(c) => c.deflect(q, &self.payload),
+            None => *q,
+        }
+    }
+
+    /// How far gravity deflection moves the real TCP at commanded joints `q`, mm (0 without
+    /// compliance): `|FK_real(q + Δq) · tool − FK_real(q) · tool|`.
+    pub fn deflection_mm(&self, q: &[f64; 6], tool: &ToolSpec) -> f64 {
+        if self.compliance.is_none() {
+            return 0.0;
+        }
+        let rigid = match tool {
+            ToolSpec::Flange(t) => self.real_flange.fk(q).compose(t),
+            ToolSpec::MeasuredPoint => self.real_point.fk(q).compose(&self.point_turn),
+        };
+        (self.real_tcp(q, tool).t - rigid.t).norm()
     }
 
     /// The canonical calibrated parameters used as the real robot.
@@ -346,8 +401,10 @@ impl Compensator {
         }
     }
 
-    /// Where the real robot's TCP is at joints `q` (calibrated model).
+    /// Where the real robot's TCP is at commanded joints `q` (calibrated model; with joint
+    /// compliance at the joints deflected by the payload).
     pub fn real_tcp(&self, q: &[f64; 6], tool: &ToolSpec) -> Pose {
+        let q = &self.real_joints(q);
         match tool {
             ToolSpec::Flange(t) => self.real_flange.fk(q).compose(t),
             ToolSpec::MeasuredPoint => self.real_point.fk(q).compose(&self.point_turn),

@@ -22,6 +22,7 @@ use crate::rapid::{self, Edit, Program, RobTarget, normalize_quaternion};
 use crate::stats::ErrorStats;
 use nalgebra::Vector3;
 use rayon::prelude::*;
+use crate::compliance::Payload;
 use serde::Serialize;
 
 /// Settings of a program compensation.
@@ -41,6 +42,9 @@ pub struct ProgramOptions {
     /// targets and work objects given in world are taken as `base⁻¹ · uframe · oframe ·
     /// target`. Identity for a robot whose base is the world frame.
     pub base_frame: Pose,
+    /// Payload for every tool (`--payload`), instead of each tooldata's loaddata; only used
+    /// when the calibration has joint compliance.
+    pub payload: Option<Payload>,
 }
 
 impl Default for ProgramOptions {
@@ -52,6 +56,7 @@ impl Default for ProgramOptions {
             singularity: SingularityThresholds::default(),
             external_axes: ExternalAxes::Refuse,
             base_frame: Pose::identity(),
+            payload: None,
         }
     }
 }
@@ -127,6 +132,11 @@ pub struct TargetReport {
     pub singularity: Option<SingularityDistances>,
     /// Propagated 1σ 3-D position uncertainty at the TCP, mm.
     pub uncertainty_mm: Option<f64>,
+    /// Predicted gravity deflection of the real TCP at the compensated joints with the tool's
+    /// payload, mm (calibrations with joint compliance only).
+    pub deflection_mm: Option<f64>,
+    /// The deflection's share of the correction: `deflection_mm / before_mm`.
+    pub deflection_share: Option<f64>,
     /// The written confdata differs from the programmed one.
     pub conf_changed: bool,
     /// Warnings.
@@ -152,6 +162,8 @@ impl TargetReport {
             limit_margin_deg: None,
             singularity: None,
             uncertainty_mm: None,
+            deflection_mm: None,
+            deflection_share: None,
             conf_changed: false,
             warnings: Vec::new(),
         }
@@ -306,6 +318,51 @@ fn resolve_tool(name: &str, programs: &[&Program]) -> Result<Pose, String> {
                 }
                 return pose_of(&t.tframe)
                     .map_err(|e| format!("tool '{name}' ({}:{}) tframe: {e}", p.file(), t.line));
+            }
+        }
+    }
+    Err(format!(
+        "tool '{name}' is not declared in this module; give the module that declares it with --with"
+    ))
+}
+
+/// The payload the controller is told for tool `name`: its loaddata mass (kg) and cog (mm in
+/// tool0); tool0 carries none. A placeholder mass (−1, or 0 on a tool other than tool0) gives
+/// no payload and a warning naming the tool.
+pub fn resolve_payload(
+    name: &str,
+    programs: &[&Program],
+) -> Result<(Payload, Option<String>), String> {
+    let (base, index) = split_index(name);
+    if base.eq_ignore_ascii_case("tool0") {
+        return Ok((Payload::NONE, None));
+    }
+    for p in programs {
+        for t in p.tools() {
+            if t.name.eq_ignore_ascii_case(&base) && t.index == index {
+                let mass = t.mass.value;
+                let cog = t.cog.map(|n| n.value);
+                let at = format!("{}:{}", p.file(), t.line);
+                if !mass.is_finite() || !cog.iter().all(|v| v.is_finite()) {
+                    return Err(format!(
+                        "tool '{name}' ({at}) loaddata has a non-finite mass or cog"
+                    ));
+                }
+                if mass == -1.0 || mass == 0.0 || mass < 0.0 {
+                    return Ok((
+                        Payload::NONE,
+                        Some(format!(
+                            "tool '{name}' ({at}) has loaddata mass {mass} kg, a placeholder: its targets are compensated for the deflection without payload; set the tool's real mass and cog in the tooldata, or give --payload kg,cx,cy,cz"
+                        )),
+                    ));
+                }
+                return Ok((
+                    Payload {
+                        mass_kg: mass,
+                        cog_mm: cog,
+                    },
+                    None,
+                ));
             }
         }
     }
@@ -487,18 +544,67 @@ pub fn compensate_program(
             .collect(),
         edits: Vec::new(),
     };
+    let loaded = payload_compensators(program, &frames, comp, opts, &mut report.warnings);
     // Targets are independent: compensate them in parallel (rayon's pool; `--jobs` sizes it),
     // collected in source order so the output does not depend on the number of threads.
     let results: Vec<(TargetReport, Vec<Edit>)> = program
         .robtargets()
         .par_iter()
-        .map(|target| compensate_target(program, &frames, target, comp, uncertainty, opts))
+        .map(|target| {
+            compensate_target(program, &frames, target, comp, &loaded, uncertainty, opts)
+        })
         .collect();
     for (tr, edits) in results {
         report.edits.extend(edits);
         report.targets.push(tr);
     }
     report
+}
+
+/// One compensator per tool (lower-case name) carrying that tool's payload, when the
+/// calibration has joint compliance (empty otherwise: every target uses `comp`). Warnings about
+/// placeholder masses and torque bases that cannot transfer go to `warnings`, once each.
+fn payload_compensators(
+    program: &Program,
+    frames: &Frames<'_>,
+    comp: &Compensator,
+    opts: &ProgramOptions,
+    warnings: &mut Vec<String>,
+) -> std::collections::BTreeMap<String, Compensator> {
+    let mut out = std::collections::BTreeMap::new();
+    let Some(c) = comp.compliance() else {
+        return out;
+    };
+    if !c.model.transfers_payload() {
+        warnings.push(format!(
+            "the calibration's compliance is a torque basis without a mass table: it cannot transfer to another payload, so every target gets the deflection of the calibration payload ({}), not its tool's",
+            c.calibration_payload.describe()
+        ));
+    }
+    let mut names: Vec<String> = program
+        .robtargets()
+        .iter()
+        .flat_map(|t| t.tool_wobj_pairs().into_iter().filter_map(|(t, _)| t))
+        .chain(opts.default_tool.clone())
+        .collect();
+    names.sort_by_key(|n| n.to_ascii_lowercase());
+    names.dedup_by_key(|n| n.to_ascii_lowercase());
+    for name in names {
+        let payload = match opts.payload {
+            Some(p) if !name.eq_ignore_ascii_case("tool0") => p,
+            Some(_) => Payload::NONE,
+            None => match resolve_payload(&name, &frames.programs) {
+                Ok((p, w)) => {
+                    warnings.extend(w);
+                    p
+                }
+                // The target fails on the tool itself, with its own message.
+                Err(_) => continue,
+            },
+        };
+        out.insert(name.to_ascii_lowercase(), comp.for_payload(payload));
+    }
+    out
 }
 
 /// Why a target was not compensated: the status it gets and the reason.
@@ -532,6 +638,7 @@ fn compensate_target(
     frames: &Frames<'_>,
     target: &RobTarget,
     comp: &Compensator,
+    loaded: &std::collections::BTreeMap<String, Compensator>,
     uncertainty: Option<&Uncertainty>,
     opts: &ProgramOptions,
 ) -> (TargetReport, Vec<Edit>) {
@@ -543,7 +650,19 @@ fn compensate_target(
         .map(|c| format!("modified at run time ({c}): compensated as declared"))
         .collect();
     let result = resolve(target, frames, comp, opts, &mut r).and_then(|resolved| {
+        // The real robot carries the tool's payload (compliance only).
+        let comp = r
+            .tool
+            .as_ref()
+            .and_then(|t| loaded.get(&t.to_ascii_lowercase()))
+            .unwrap_or(comp);
         let res = redefine(comp, &resolved, opts, &mut r)?;
+        if comp.compliance().is_some() {
+            let d = comp.deflection_mm(&res.joints, &resolved.spec);
+            r.deflection_mm = Some(d);
+            r.deflection_share =
+                (res.before.position_mm > 1e-9).then(|| d / res.before.position_mm);
+        }
         let written = write(program, target, comp, &resolved, &res, &mut r)?;
         verify(
             comp,

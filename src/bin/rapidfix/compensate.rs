@@ -98,6 +98,10 @@ pub struct CompensateArgs {
     /// for byte). DIR must not exist yet (or be empty); a failure leaves it as it was.
     #[arg(long, value_name = "DIR", conflicts_with_all = ["output", "in_place"])]
     pub(crate) out_dir: Option<PathBuf>,
+    /// Payload of every tool (mass kg, cog mm in tool0) instead of each tooldata's loaddata,
+    /// for the gravity deflection of a calibration with joint compliance; tool0 carries none.
+    #[arg(long, value_name = "KG,CX,CY,CZ", allow_hyphen_values = true, value_parser = rapidfix::compliance::Payload::parse)]
+    pub payload: Option<rapidfix::compliance::Payload>,
 }
 
 /// A finite number > 0 (a usage error otherwise: exit 2, naming the flag).
@@ -196,6 +200,11 @@ pub(crate) fn compensator(
         },
     )
     .with_context(|| format!("{file}: the calibrated model cannot be used for compensation"))?;
+    // Joint compliance: the real robot deflects under each tool's payload.
+    let comp = match &calibration.compliance {
+        Some(c) => comp.with_compliance(c.clone()),
+        None => comp,
+    };
     let info = Some(calibration.information.clone());
     let prior = Prior {
         length_mm: a.prior_length_mm,
@@ -228,6 +237,7 @@ pub(crate) fn program_options(
             .base_frame
             .or(backup_base)
             .unwrap_or_else(rapidfix::kinematics::Pose::identity),
+        payload: a.payload,
         ..Default::default()
     }
 }
@@ -430,6 +440,43 @@ pub fn run(a: &CompensateArgs) -> Result<u8> {
     Ok(if failed && !a.allow_partial { 3 } else { 0 })
 }
 
+/// The gravity deflection of every compensated target (calibrations with joint compliance).
+fn print_deflections(out: &mut String, report: &ProgramReport) {
+    let rows: Vec<&rapidfix::compensation::program::TargetReport> = report
+        .targets
+        .iter()
+        .filter(|t| t.deflection_mm.is_some())
+        .collect();
+    if rows.is_empty() {
+        return;
+    }
+    let d: Vec<f64> = rows.iter().filter_map(|t| t.deflection_mm).collect();
+    let st = rapidfix::stats::ErrorStats::from_distances(&d);
+    outln!(
+        out,
+        "  gravity deflection with each tool's payload: mean {:.4} mm  max {:.4} mm (in the correction above)",
+        st.mean_mm,
+        st.max_mm
+    );
+    for t in rows.iter().take(50) {
+        outln!(
+            out,
+            "    {:<24} tool {:<12} deflection {:.4} mm  {:>5.1} % of the correction",
+            t.label,
+            t.tool.as_deref().unwrap_or("?"),
+            t.deflection_mm.unwrap_or(0.0),
+            100.0 * t.deflection_share.unwrap_or(0.0)
+        );
+    }
+    if rows.len() > 50 {
+        outln!(
+            out,
+            "    … {} more targets (see --json or --report DIR)",
+            rows.len() - 50
+        );
+    }
+}
+
 pub(crate) fn print_text(
     out: &mut String,
     report: &ProgramReport,
@@ -475,6 +522,7 @@ pub(crate) fn print_text(
                 s.uncertainty_max_mm
             );
         }
+        print_deflections(out, report);
     }
     for w in &report.warnings {
         eprintln!("rapidfix: warning: {w}");
