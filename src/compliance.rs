@@ -883,6 +883,9 @@ pub struct ComplianceFit {
     /// Geometric parameters fitted together with the admitted terms (device frame); the
     /// calibration's own when none is admitted.
     pub params: Vec<f64>,
+    /// Every requested term fitted (whatever the test admitted): name, coefficient and its
+    /// standard deviation, rad/(N·m) — the evidence for or against each term.
+    pub all_terms: Vec<(String, f64, Option<f64>)>,
     /// Training residuals of the geometric calibration, mm.
     pub residual_geometric: ErrorStats,
     /// … and with the admitted terms, mm.
@@ -1120,11 +1123,35 @@ pub fn fit(
     }
     let d_geo = residual_distances(model, &cm, &start, data, &opts.payload);
     let residual_geometric = ErrorStats::from_distances(&d_geo);
+    let n = model.n_params();
+    let all: Vec<usize> = (0..nt).collect();
+    let full = fit_terms(
+        model,
+        &cm,
+        data,
+        &opts.payload,
+        &start,
+        &free,
+        &all,
+        opts,
+        true,
+    );
+    let all_terms: Vec<(String, f64, Option<f64>)> = (0..nt)
+        .map(|t| {
+            let sd = full
+                .free
+                .iter()
+                .position(|&p| p == n + t)
+                .and_then(|pos| full.std_dev.as_ref().map(|s| s[pos]));
+            (cm.terms[t].name.clone(), full.params[n + t], sd)
+        })
+        .collect();
     if chosen.is_empty() {
         return Ok(ComplianceFit {
             requested: cm,
             cv,
             folds,
+            all_terms,
             calibrated: None,
             params: cal.params.clone(),
             residual_geometric,
@@ -1143,7 +1170,6 @@ pub fn fit(
         opts,
         true,
     );
-    let n = model.n_params();
     let residual = ErrorStats::from_distances(&residual_distances(
         model,
         &cm,
@@ -1165,6 +1191,7 @@ pub fn fit(
         requested: cm,
         cv,
         folds,
+        all_terms,
         calibrated: Some(CalibratedCompliance {
             model: kept,
             coefficients,
@@ -1248,6 +1275,7 @@ pub fn write_into(doc: &mut Value, fit: &ComplianceFit, payload_note: &str) {
         "folds": fit.folds,
         "requested": fit.requested.terms.iter().map(|t| t.name.clone()).collect::<Vec<_>>(),
         "table": fit.cv,
+        "all_terms_fitted": fit.all_terms.iter().map(|(n, c, s)| json!({"name": n, "coefficient_rad_per_nm": c, "std_dev_rad_per_nm": s})).collect::<Vec<_>>(),
         "residual_geometric_mm": fit.residual_geometric,
         "residual_mm": fit.residual,
         "payload": payload_note,

@@ -134,6 +134,20 @@ impl Simulator {
         noise: &Noise,
         device: &Pose,
     ) -> Vec<Vector3<f64>> {
+        self.measure_deflected(model, truth, joints, noise, device, &|q| *q)
+    }
+
+    /// [`Simulator::measure`] of a robot whose joints deflect: the chain takes
+    /// `deflect(q + joint noise)` (e.g. [`crate::compliance::CalibratedCompliance::deflect`]).
+    pub fn measure_deflected(
+        &mut self,
+        model: &Model,
+        truth: &[f64],
+        joints: &[[f64; 6]],
+        noise: &Noise,
+        device: &Pose,
+        deflect: &dyn Fn(&[f64; 6]) -> [f64; 6],
+    ) -> Vec<Vector3<f64>> {
         let inv = device.inverse();
         let q_mm = noise.q_mm();
         joints
@@ -146,7 +160,7 @@ impl Simulator {
                         *v += noise.joint_std_rad * g;
                     }
                 }
-                let p = inv.transform_point(&model.fk(truth, &qn).t);
+                let p = inv.transform_point(&model.fk(truth, &deflect(&qn)).t);
                 let mut g = Vector3::zeros();
                 for k in 0..3 {
                     let z: f64 = self.rng.sample(StandardNormal);

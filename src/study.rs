@@ -705,3 +705,303 @@ mod tests {
         );
     }
 }
+
+/// Settings of [`compliance`]: a truth with gravity compliance of joints 2, 3.
+#[derive(Debug, Clone)]
+pub struct ComplianceStudyOptions {
+    /// The mass table of the model (truth and calibration share it).
+    pub table: crate::compliance::MassTable,
+    /// True coefficients c2, c3, rad/(N·m).
+    pub coefficients: [f64; 2],
+    /// The measuring payload during calibration (a reflector).
+    pub reflector: crate::compliance::Payload,
+    /// The program tool's payload.
+    pub tool_payload: crate::compliance::Payload,
+    /// The program tool's TCP in tool0.
+    pub tool: Pose,
+    /// Numbers of measured poses.
+    pub sizes: Vec<usize>,
+    /// Poses of the calibration whose program landing is measured.
+    pub landing_poses: usize,
+    /// Targets of the program.
+    pub targets: usize,
+    /// Folds of the compliance admission test.
+    pub folds: usize,
+    /// Measurement noise.
+    pub noise: Noise,
+}
+
+/// Held-out accuracy at one number of poses, geometric only vs with compliance.
+#[derive(Debug, Clone, Serialize)]
+pub struct ComplianceSizeRow {
+    /// Measured poses.
+    pub points: usize,
+    /// True held-out RMS of the geometric calibration, mm (over repetitions).
+    pub geometric_rms_mm: Spread,
+    /// … with the compliance stage (coefficients as cross-validation admitted them), mm.
+    pub compliance_rms_mm: Spread,
+    /// Repetitions in which cross-validation admitted at least one coefficient.
+    pub admitted: usize,
+}
+
+/// Landing error of one way of running the program on the true robot.
+#[derive(Debug, Clone, Serialize)]
+pub struct LandingRow {
+    /// What was done.
+    pub setting: String,
+    /// Landing errors (TCP position vs the intended pose), mm.
+    pub error: ErrorStats,
+}
+
+/// The result of [`compliance`].
+#[derive(Debug, Clone, Serialize)]
+pub struct ComplianceStudy {
+    /// Model.
+    pub model: String,
+    /// True c2, c3, rad/(N·m).
+    pub coefficients: [f64; 2],
+    /// Calibration payload and program payload, in words.
+    pub reflector: String,
+    /// The program tool's payload, in words.
+    pub tool_payload: String,
+    /// Repetitions.
+    pub reps: usize,
+    /// Held-out error vs number of poses.
+    pub sizes: Vec<ComplianceSizeRow>,
+    /// Program landing errors (one calibration of `landing_poses` poses per repetition,
+    /// pooled).
+    pub landing: Vec<LandingRow>,
+}
+
+/// Simulated measurements of a compliant truth carrying `payload`.
+fn compliant_campaign(
+    model: &Model,
+    truth: &[f64],
+    c: &crate::compliance::CalibratedCompliance,
+    n: usize,
+    seed: u64,
+    noise: &Noise,
+) -> (Vec<[f64; 6]>, Vec<nalgebra::Vector3<f64>>) {
+    let mut sim = Simulator::new(seed);
+    let joints = sim.random_joints(model, n);
+    let measured = sim.measure_deflected(model, truth, &joints, noise, &Pose::identity(), &|q| {
+        c.deflect(q, &c.calibration_payload)
+    });
+    (joints, measured)
+}
+
+/// Study of the joint-compliance model (issue 13) on a truth with compliance: the true held-out
+/// error against the number of measured poses, geometric only vs with the compliance stage;
+/// and the landing error of a program run with a heavy tool after a calibration with a light
+/// reflector, with payload-aware compensation, geometric-only compensation, and the same
+/// program run with the reflector's payload for reference.
+pub fn compliance(
+    model: &Model,
+    opts: &ComplianceStudyOptions,
+    study: &StudyOptions,
+    progress: &(dyn Fn() + Sync),
+) -> Result<ComplianceStudy, StudyError> {
+    use crate::compensation::{CompensationOptions, Compensator, ProgramFrame, ToolSpec};
+    use crate::compliance::{self as cm, ComplianceOptions};
+    study.check()?;
+    let bad = |e: String| StudyError::Settings(e);
+    // The reflector sits at the program tool's TCP: position data of one point fixes the robot
+    // there (a TCP far from the measured point would add the wrist's unobserved rotation).
+    let model = &model
+        .clone()
+        .with_measurement_tool([opts.tool.t.x, opts.tool.t.y, opts.tool.t.z])
+        .map_err(bad)?;
+    let truth = table35_truth(model);
+    let truth_c = cm::simulated_truth(model, &opts.table, opts.coefficients, opts.reflector)
+        .map_err(bad)?;
+    let calib_opts = CalibrationOptions {
+        table_lm: false,
+        lm: study.lm,
+        ..Default::default()
+    };
+    let c_opts = ComplianceOptions {
+        joints: vec![1, 2],
+        payload: opts.reflector,
+        folds: opts.folds,
+        mm_per_rad: 1000.0,
+        lm: study.lm,
+    };
+    // Held-out true error with the reflector payload on fresh poses.
+    let true_rms = |cal_model: &Model,
+                    params: &[f64],
+                    comp: Option<&cm::CalibratedCompliance>,
+                    vq: &[[f64; 6]]| {
+        let d: Vec<f64> = vq
+            .iter()
+            .map(|q| {
+                let qc = comp.map(|c| c.deflect(q, &opts.reflector)).unwrap_or(*q);
+                let qt = truth_c.deflect(q, &opts.reflector);
+                (cal_model.fk(params, &qc).t - model.fk(&truth, &qt).t).norm()
+            })
+            .collect();
+        ErrorStats::from_distances(&d).rms_mm
+    };
+    let tasks: Vec<(usize, usize)> = (0..opts.sizes.len())
+        .flat_map(|s| (0..study.reps).map(move |r| (s, r)))
+        .collect();
+    let results: Vec<Result<(f64, f64, bool), StudyError>> = tasks
+        .par_iter()
+        .map(|&(s, r)| {
+            let seed = rep_seed(study.seed, r);
+            let (joints, measured) = compliant_campaign(
+                model,
+                &truth,
+                &truth_c,
+                opts.sizes[s],
+                seed,
+                &opts.noise,
+            );
+            let vq = validation_joints(model, study.validation_poses, seed);
+            let data = Data {
+                joints: &joints,
+                measured: &measured,
+                sigma: None,
+            };
+            let cal = calibrate(model, &data, &calib_opts).map_err(|e| bad(e.to_string()))?;
+            let pd = crate::calibration::PoseData::from(&data);
+            let fit = cm::fit(&cal, &pd, Some(&opts.table), &c_opts)
+                .map_err(|e| bad(e.to_string()))?;
+            let g = true_rms(&cal.model, &cal.params, None, &vq);
+            let c = true_rms(&cal.model, &fit.params, fit.calibrated.as_ref(), &vq);
+            progress();
+            Ok((g, c, fit.calibrated.is_some()))
+        })
+        .collect();
+    let mut sizes = Vec::new();
+    for (s, &n) in opts.sizes.iter().enumerate() {
+        let mut g = Vec::new();
+        let mut c = Vec::new();
+        let mut admitted = 0;
+        for (k, &(ts, _)) in tasks.iter().enumerate() {
+            if ts == s {
+                let (a, b, ad) = results[k].clone()?;
+                g.push(a);
+                c.push(b);
+                admitted += ad as usize;
+            }
+        }
+        sizes.push(ComplianceSizeRow {
+            points: n,
+            geometric_rms_mm: Spread::of(g),
+            compliance_rms_mm: Spread::of(c),
+            admitted,
+        });
+    }
+    // Landing of a program: targets from random joints (the controller's nominal model).
+    let spec = ToolSpec::Flange(opts.tool);
+    let copts = CompensationOptions::default();
+    let truth_comp = Compensator::new(model, &truth, ProgramFrame::Base, copts)
+        .map_err(|e| bad(e.to_string()))?
+        .with_compliance(truth_c.clone());
+    let landing_runs: Vec<Result<[Vec<f64>; 4], StudyError>> = (0..study.reps)
+        .into_par_iter()
+        .map(|r| {
+            let seed = rep_seed(study.seed, r);
+            let (joints, measured) = compliant_campaign(
+                model,
+                &truth,
+                &truth_c,
+                opts.landing_poses,
+                seed,
+                &opts.noise,
+            );
+            let data = Data {
+                joints: &joints,
+                measured: &measured,
+                sigma: None,
+            };
+            let cal = calibrate(model, &data, &calib_opts).map_err(|e| bad(e.to_string()))?;
+            let pd = crate::calibration::PoseData::from(&data);
+            let fit = cm::fit(&cal, &pd, Some(&opts.table), &c_opts)
+                .map_err(|e| bad(e.to_string()))?;
+            let geo = Compensator::new(&cal.model, &cal.params, ProgramFrame::Base, copts)
+                .map_err(|e| bad(e.to_string()))?;
+            let mut aware = Compensator::new(&cal.model, &fit.params, ProgramFrame::Base, copts)
+                .map_err(|e| bad(e.to_string()))?;
+            if let Some(c) = &fit.calibrated {
+                aware = aware.with_compliance(c.clone());
+            }
+            let runs = [
+                (aware.for_payload(opts.tool_payload), opts.tool_payload),
+                (aware.for_payload(opts.reflector), opts.reflector),
+                (geo.clone(), opts.tool_payload),
+                (geo, opts.tool_payload),
+            ];
+            let mut out: [Vec<f64>; 4] = Default::default();
+            let ik = truth_comp.ik();
+            let mut sim = Simulator::new(seed ^ 0x7072_6f67);
+            let mut q_targets = Vec::new();
+            while q_targets.len() < opts.targets {
+                let q = sim.random_joints(model, 1)[0];
+                // Away from the limits and the wrist singularity, as programs are.
+                if model.within_limits(&q, -0.2) && q[4].abs() > 0.2 {
+                    q_targets.push(q);
+                }
+            }
+            for q in &q_targets {
+                let desired = ik.fk_flange(q).compose(&opts.tool);
+                let Ok(conf) = ik.confdata(q) else { continue };
+                for (k, (comp, payload)) in runs.iter().enumerate() {
+                    let truth_p = truth_comp.for_payload(*payload);
+                    let q_run = if k == 3 {
+                        // Uncompensated: the controller's own joints.
+                        *q
+                    } else {
+                        match comp.compensate(&desired, &spec, &conf) {
+                            Ok(res) => res.joints,
+                            Err(_) => continue,
+                        }
+                    };
+                    let landed = truth_p.real_tcp(&q_run, &spec);
+                    out[k].push((landed.t - desired.t).norm());
+                }
+            }
+            progress();
+            Ok(out)
+        })
+        .collect();
+    let mut pooled: [Vec<f64>; 4] = Default::default();
+    for r in landing_runs {
+        let r = r?;
+        for k in 0..4 {
+            pooled[k].extend_from_slice(&r[k]);
+        }
+    }
+    let labels = [
+        format!(
+            "{} tool, payload-aware compensation",
+            opts.tool_payload.describe()
+        ),
+        format!(
+            "{} (the calibration's reflector payload), compensated",
+            opts.reflector.describe()
+        ),
+        format!(
+            "{} tool, geometric-only compensation",
+            opts.tool_payload.describe()
+        ),
+        format!("{} tool, uncompensated", opts.tool_payload.describe()),
+    ];
+    let landing = labels
+        .into_iter()
+        .zip(pooled)
+        .map(|(setting, d)| LandingRow {
+            setting,
+            error: ErrorStats::from_distances(&d),
+        })
+        .collect();
+    Ok(ComplianceStudy {
+        model: model.name.clone(),
+        coefficients: opts.coefficients,
+        reflector: opts.reflector.describe(),
+        tool_payload: opts.tool_payload.describe(),
+        reps: study.reps,
+        sizes,
+        landing,
+    })
+}

@@ -962,6 +962,15 @@ impl ComplianceStage {
                 );
             }
         }
+        let all: Vec<String> = f
+            .all_terms
+            .iter()
+            .map(|(n, c, s)| match s {
+                Some(s) => format!("{n} = {c:.3e} ± {s:.2e} ({:.1}σ)", c.abs() / s),
+                None => format!("{n} = {c:.3e}"),
+            })
+            .collect();
+        outln!(out, "  all requested terms fitted together: {}", all.join(", "));
         match &f.calibrated {
             None => outln!(
                 out,
@@ -970,7 +979,13 @@ impl ComplianceStage {
             Some(c) => {
                 for ((t, v), s) in c.model.terms.iter().zip(&c.coefficients).zip(&c.std_dev) {
                     let sd = s.map(|s| format!(" ± {s:.3e}")).unwrap_or_default();
-                    if t.point.is_none() && *v > 0.0 {
+                    if t.point.is_none() && *v <= 0.0 {
+                        outln!(
+                            out,
+                            "  {} = {v:.4e}{sd} rad/(N·m) (1σ): negative, not a physical compliance; it absorbs another gravity-correlated error",
+                            t.name
+                        );
+                    } else if t.point.is_none() {
                         let (k, ks) = rapidfix::compliance::stiffness(*v, *s);
                         let ks = ks.map(|s| format!(" ± {s:.3e}")).unwrap_or_default();
                         outln!(

@@ -51,6 +51,14 @@ pub struct SimulateArgs {
     /// Replace an existing measurement file at -o (never a file of another kind).
     #[arg(long)]
     force: bool,
+    /// A truth with gravity compliance of joints 2, 3: c2,c3 in rad/(N·m) (ABB's IRB 1200
+    /// absolute-accuracy parameters: 1.14e-5,2.64e-5), torques from the model's mass table.
+    #[arg(long, value_name = "C2,C3", value_parser = rapidfix::compliance::parse_coefficients)]
+    compliance_rad_per_nm: Option<[f64; 2]>,
+    /// With --compliance-rad-per-nm: the payload carried while measuring, mass kg and cog
+    /// cx,cy,cz mm in tool0 (default 0 kg).
+    #[arg(long, value_name = "KG,CX,CY,CZ", requires = "compliance_rad_per_nm", allow_hyphen_values = true, value_parser = rapidfix::compliance::Payload::parse)]
+    payload: Option<rapidfix::compliance::Payload>,
 }
 
 /// Runs `rapidfix simulate`.
@@ -110,7 +118,37 @@ pub fn run(a: &SimulateArgs) -> Result<()> {
         mean_mm: a.noise_mean,
         joint_std_rad: a.joint_noise_deg.to_radians(),
     };
-    let measured = sim.measure(&model, &truth, &joints, &noise, &device);
+    let compliance = match a.compliance_rad_per_nm {
+        None => None,
+        Some(c) => {
+            let table = crate::common::load_mass_table(&a.model)?.with_context(|| {
+                format!(
+                    "--compliance-rad-per-nm: model '{}' has no mass table (link_masses); give a model file with one",
+                    model.name
+                )
+            })?;
+            let payload = a.payload.unwrap_or(rapidfix::compliance::Payload::NONE);
+            Some(
+                rapidfix::compliance::simulated_truth(&model, &table, c, payload)
+                    .map_err(anyhow::Error::msg)?,
+            )
+        }
+    };
+    let measured = match &compliance {
+        None => sim.measure(&model, &truth, &joints, &noise, &device),
+        Some(c) => sim.measure_deflected(&model, &truth, &joints, &noise, &device, &|q| {
+            c.deflect(q, &c.calibration_payload)
+        }),
+    };
+    let compliance_note = match (&compliance, a.compliance_rad_per_nm) {
+        (Some(c), Some(k)) => format!(
+            "\njoint compliance c2 {:e}, c3 {:e} rad/(N*m), payload {}",
+            k[0],
+            k[1],
+            c.calibration_payload.describe()
+        ),
+        _ => String::new(),
+    };
     // The file must be one `calibrate` can read back: no inf, no 300-digit coordinates.
     let limit = measurements::MAX_ABS_POSITION_MM;
     if let Some(i) = measured
@@ -124,7 +162,7 @@ pub fn run(a: &SimulateArgs) -> Result<()> {
         );
     }
     let comment = format!(
-        "rapidfix simulate {}: model {}, truth {}, {} poses, seed {}\nnoise per coordinate: mean {} mm, std {:.6} mm (sigma_s {} + R_p/sqrt(3), R_p {}), joint noise {} deg\ndevice frame {}\njoints in degrees, positions in mm in the device frame",
+        "rapidfix simulate {}: model {}, truth {}, {} poses, seed {}\nnoise per coordinate: mean {} mm, std {:.6} mm (sigma_s {} + R_p/sqrt(3), R_p {}), joint noise {} deg\ndevice frame {}{}\njoints in degrees, positions in mm in the device frame",
         env!("CARGO_PKG_VERSION"),
         model.name,
         truth_name,
@@ -136,6 +174,7 @@ pub fn run(a: &SimulateArgs) -> Result<()> {
         noise.repeatability_mm,
         a.joint_noise_deg,
         a.device_frame.as_deref().unwrap_or("0,0,0,0,0,0"),
+        compliance_note,
     );
     let csv = measurements::to_csv(&joints, Some(&measured), &comment);
     fsutil::write_atomic(&a.output, csv.as_bytes())

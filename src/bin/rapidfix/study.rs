@@ -27,6 +27,53 @@ enum Kind {
     Noise(NoiseArgs),
     /// irb140 vs irb140-thesis on robots with and without a joint-3 tilt (SPEC §2.3).
     Models(ModelsArgs),
+    /// Gravity compliance of joints 2, 3 on a compliant truth: held-out error vs poses
+    /// (geometric vs + compliance), and the landing of a heavy-tool program after a calibration
+    /// with a light reflector (text or --json; no report directory).
+    Compliance(ComplianceArgs),
+}
+
+#[derive(Args, Debug)]
+struct ComplianceArgs {
+    /// Robot model (preset or model file with link_masses); it is also the simulated robot.
+    #[arg(long, default_value = "irb1200-5-0.9")]
+    model: String,
+    /// True c2,c3 of the simulated robot, rad/(N·m) (ABB's IRB 1200 MOC.cfg JOINT_CALIB -Compl).
+    #[arg(long, value_name = "C2,C3", default_value = "1.14e-5,2.64e-5", value_parser = rapidfix::compliance::parse_coefficients)]
+    compliance_rad_per_nm: [f64; 2],
+    /// Payload of the calibration's reflector: kg,cx,cy,cz (mm in tool0).
+    #[arg(long, default_value = "0.3,0,0,50", allow_hyphen_values = true, value_parser = rapidfix::compliance::Payload::parse)]
+    reflector: rapidfix::compliance::Payload,
+    /// Payload of the program's tool: kg,cx,cy,cz (mm in tool0).
+    #[arg(long, default_value = "5,0,0,100", allow_hyphen_values = true, value_parser = rapidfix::compliance::Payload::parse)]
+    tool_payload: rapidfix::compliance::Payload,
+    /// The program tool's TCP in tool0, x,y,z mm.
+    #[arg(long, value_name = "X,Y,Z", default_value = "0,0,150", allow_hyphen_values = true, value_parser = crate::common::three_numbers)]
+    tool: String,
+    /// Numbers of measured poses (each at least 10).
+    #[arg(long, value_delimiter = ',', default_values_t = [30usize, 50, 100, 200], value_parser = campaign_points)]
+    sizes: Vec<usize>,
+    /// Poses of the calibration whose program landing is measured.
+    #[arg(long, default_value_t = 1000, value_parser = campaign_points)]
+    landing_poses: usize,
+    /// Program targets (random reachable poses).
+    #[arg(long, default_value_t = 200, value_parser = crate::common::poses)]
+    targets: usize,
+    /// Repetitions per setting (at least 1).
+    #[arg(long, default_value_t = 5, value_parser = crate::common::reps)]
+    reps: usize,
+    /// Base seed.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Fresh validation poses per repetition.
+    #[arg(long, default_value_t = 1000, value_parser = crate::common::validation_poses)]
+    validation_poses: usize,
+    /// Worker threads (default: all cores).
+    #[arg(long, value_parser = crate::common::threads)]
+    threads: Option<usize>,
+    /// Print the study as JSON on stdout.
+    #[arg(long)]
+    json: bool,
 }
 
 #[derive(Args, Debug)]
@@ -289,6 +336,88 @@ pub fn run(a: &StudyArgs) -> Result<()> {
             ));
             let nj = || Ok(serde_json::to_string_pretty(&s)?);
             finish(c, &dir, report::study::noise_report(&s), nj, text, started)
+        }
+        Kind::Compliance(c) => {
+            let model = load_model(&c.model)?;
+            let table = crate::common::load_mass_table(&c.model)?.with_context(|| {
+                format!(
+                    "--model {}: no mass table (link_masses); give a preset with one or a model file with link_masses",
+                    c.model
+                )
+            })?;
+            let t = crate::common::parse_numbers::<3>("--tool", &c.tool)?;
+            let opts = study::ComplianceStudyOptions {
+                table,
+                coefficients: c.compliance_rad_per_nm,
+                reflector: c.reflector,
+                tool_payload: c.tool_payload,
+                tool: rapidfix::kinematics::Pose {
+                    r: nalgebra::Matrix3::identity(),
+                    t: nalgebra::Vector3::new(t[0], t[1], t[2]),
+                },
+                sizes: c.sizes.clone(),
+                landing_poses: c.landing_poses,
+                targets: c.targets,
+                folds: 5,
+                noise: rapidfix::simulation::Noise::default(),
+            };
+            let sopts = StudyOptions {
+                reps: c.reps,
+                seed: c.seed,
+                validation_poses: c.validation_poses,
+                ..Default::default()
+            };
+            let total = (c.sizes.len() + 1) * c.reps;
+            let pb = progress_bar(total, "study compliance");
+            let tick = || {
+                if let Some(pb) = &pb {
+                    pb.inc(1);
+                }
+            };
+            let s = run_in_pool(c.threads, || study::compliance(&model, &opts, &sopts, &tick))??;
+            if let Some(pb) = &pb {
+                pb.finish_and_clear();
+            }
+            let mut out = String::new();
+            if c.json {
+                out.push_str(&serde_json::to_string_pretty(&s)?);
+                out.push('\n');
+                return emit(&out);
+            }
+            out.push_str(&format!(
+                "study compliance: {} with c2 {:e}, c3 {:e} rad/(N·m); calibration payload {}; {} repetitions ({:.1} s)\n",
+                s.model,
+                s.coefficients[0],
+                s.coefficients[1],
+                s.reflector,
+                s.reps,
+                started.elapsed().as_secs_f64()
+            ));
+            out.push_str("true held-out RMS on fresh poses, mm (mean ± sd over repetitions)\n");
+            out.push_str("  poses   geometric          + compliance       admitted\n");
+            for r in &s.sizes {
+                out.push_str(&format!(
+                    "  {:>5}   {:.4} ± {:.4}    {:.4} ± {:.4}    {}/{}\n",
+                    r.points,
+                    r.geometric_rms_mm.mean,
+                    r.geometric_rms_mm.std,
+                    r.compliance_rms_mm.mean,
+                    r.compliance_rms_mm.std,
+                    r.admitted,
+                    s.reps
+                ));
+            }
+            out.push_str(&format!(
+                "landing error of a program ({} targets per repetition, pooled), mm\n",
+                c.targets
+            ));
+            for l in &s.landing {
+                out.push_str(&format!(
+                    "  {:<72} mean {:.4}  rms {:.4}  max {:.4}\n",
+                    l.setting, l.error.mean_mm, l.error.rms_mm, l.error.max_mm
+                ));
+            }
+            emit(&out)
         }
         Kind::Models(m) => {
             let c = &m.common;
