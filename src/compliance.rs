@@ -251,11 +251,7 @@ pub fn preset_table(name: &str) -> Option<MassTable> {
 /// with joint 2 and is spread over the upper arm (c2), the forearm (|a2| + c3) and the wrist
 /// (c4) in proportion to their lengths, each at the middle of its segment at q = 0 (ABB's zero:
 /// upper arm vertical, forearm along +x).
-pub fn estimate_from_datasheet(
-    opw: &crate::robots::Opw,
-    total_kg: f64,
-    robot: &str,
-) -> MassTable {
+pub fn estimate_from_datasheet(opw: &crate::robots::Opw, total_kg: f64, robot: &str) -> MassTable {
     let arm = ESTIMATE_ARM_FRACTION * total_kg;
     let fore = opw.a2_mm.abs() + opw.c3_mm;
     let sum = opw.c2_mm + fore + opw.c4_mm;
@@ -363,10 +359,12 @@ fn vec3(v: Option<&Value>, key: &str) -> Result<[f64; 3], (String, String)> {
         .ok_or_else(|| (key.to_string(), "expected [x, y, z] in mm".to_string()))?;
     let mut out = [0.0; 3];
     for (k, x) in a.iter().enumerate() {
-        out[k] = x
-            .as_f64()
-            .filter(|x| x.is_finite())
-            .ok_or_else(|| (key.to_string(), "expected 3 finite numbers (mm)".to_string()))?;
+        out[k] = x.as_f64().filter(|x| x.is_finite()).ok_or_else(|| {
+            (
+                key.to_string(),
+                "expected 3 finite numbers (mm)".to_string(),
+            )
+        })?;
     }
     Ok(out)
 }
@@ -633,7 +631,12 @@ impl ComplianceModel {
             let mut t = 0.0;
             for b in &self.bodies {
                 if self.order[b.joint] >= self.order[j] {
-                    t += Self::torque(f, j, &f.after[b.joint].transform_point(&b.com_local), b.mass_kg);
+                    t += Self::torque(
+                        f,
+                        j,
+                        &f.after[b.joint].transform_point(&b.com_local),
+                        b.mass_kg,
+                    );
                 }
             }
             t += Self::torque(f, j, &cog, payload.mass_kg);
@@ -781,8 +784,12 @@ impl CalibratedCompliance {
                 .get("joint")
                 .and_then(Value::as_u64)
                 .filter(|j| (1..=6).contains(j))
-                .ok_or_else(|| (format!("{k}.joint"), "not a joint number 1 to 6".to_string()))?
-                as usize;
+                .ok_or_else(|| {
+                    (
+                        format!("{k}.joint"),
+                        "not a joint number 1 to 6".to_string(),
+                    )
+                })? as usize;
             let c = t
                 .get("coefficient_rad_per_nm")
                 .and_then(Value::as_f64)
@@ -966,10 +973,7 @@ fn fit_terms(
     let n = model.n_params();
     let mut set: Vec<usize> = free.to_vec();
     set.extend(active.iter().map(|t| n + t));
-    let lm = LmOptions {
-        std_dev,
-        ..opts.lm
-    };
+    let lm = LmOptions { std_dev, ..opts.lm };
     levenberg_marquardt_pose(&rows.problem(), start, &set, &lm)
 }
 
@@ -1214,7 +1218,9 @@ pub fn parse_joints(s: &str) -> Result<Vec<usize>, String> {
             .ok()
             .filter(|j| (2..=3).contains(j))
             .ok_or_else(|| {
-                format!("'{p}': the compliance model covers joints j2 and j3 (give j2,j3, j2 or j3)")
+                format!(
+                    "'{p}': the compliance model covers joints j2 and j3 (give j2,j3, j2 or j3)"
+                )
             })?;
         if out.contains(&(j - 1)) {
             return Err(format!("'{p}' is given twice"));

@@ -847,7 +847,9 @@ impl CalibrationFile {
         check_plausible(&model, &parameters).map_err(|(key, m)| err(&key, m))?;
         let information = information_matrix(&doc, &model).map_err(|(key, m)| err(&key, m))?;
         let compliance = match doc.get("compliance") {
-            None if doc.get("version").and_then(Value::as_u64) == Some(COMPLIANCE_FORMAT_VERSION) => {
+            None if doc.get("version").and_then(Value::as_u64)
+                == Some(COMPLIANCE_FORMAT_VERSION) =>
+            {
                 return Err(err(
                     "compliance",
                     format!(

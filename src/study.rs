@@ -812,8 +812,8 @@ pub fn compliance(
         .with_measurement_tool([opts.tool.t.x, opts.tool.t.y, opts.tool.t.z])
         .map_err(bad)?;
     let truth = table35_truth(model);
-    let truth_c = cm::simulated_truth(model, &opts.table, opts.coefficients, opts.reflector)
-        .map_err(bad)?;
+    let truth_c =
+        cm::simulated_truth(model, &opts.table, opts.coefficients, opts.reflector).map_err(bad)?;
     let calib_opts = CalibrationOptions {
         table_lm: false,
         lm: study.lm,
@@ -848,14 +848,8 @@ pub fn compliance(
         .par_iter()
         .map(|&(s, r)| {
             let seed = rep_seed(study.seed, r);
-            let (joints, measured) = compliant_campaign(
-                model,
-                &truth,
-                &truth_c,
-                opts.sizes[s],
-                seed,
-                &opts.noise,
-            );
+            let (joints, measured) =
+                compliant_campaign(model, &truth, &truth_c, opts.sizes[s], seed, &opts.noise);
             let vq = validation_joints(model, study.validation_poses, seed);
             let data = Data {
                 joints: &joints,
@@ -864,8 +858,8 @@ pub fn compliance(
             };
             let cal = calibrate(model, &data, &calib_opts).map_err(|e| bad(e.to_string()))?;
             let pd = crate::calibration::PoseData::from(&data);
-            let fit = cm::fit(&cal, &pd, Some(&opts.table), &c_opts)
-                .map_err(|e| bad(e.to_string()))?;
+            let fit =
+                cm::fit(&cal, &pd, Some(&opts.table), &c_opts).map_err(|e| bad(e.to_string()))?;
             let g = true_rms(&cal.model, &cal.params, None, &vq);
             let c = true_rms(&cal.model, &fit.params, fit.calibrated.as_ref(), &vq);
             progress();
@@ -917,8 +911,8 @@ pub fn compliance(
             };
             let cal = calibrate(model, &data, &calib_opts).map_err(|e| bad(e.to_string()))?;
             let pd = crate::calibration::PoseData::from(&data);
-            let fit = cm::fit(&cal, &pd, Some(&opts.table), &c_opts)
-                .map_err(|e| bad(e.to_string()))?;
+            let fit =
+                cm::fit(&cal, &pd, Some(&opts.table), &c_opts).map_err(|e| bad(e.to_string()))?;
             let geo = Compensator::new(&cal.model, &cal.params, ProgramFrame::Base, copts)
                 .map_err(|e| bad(e.to_string()))?;
             let mut aware = Compensator::new(&cal.model, &fit.params, ProgramFrame::Base, copts)

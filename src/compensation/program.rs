@@ -16,13 +16,13 @@
 
 use super::uncertainty::Uncertainty;
 use super::{Compensated, Compensator, PoseError, ToolSpec, describe_singularity};
+use crate::compliance::Payload;
 use crate::ik::{ConfData, IkError, SingularityThresholds};
 use crate::kinematics::Pose;
 use crate::rapid::{self, Edit, Program, RobTarget, normalize_quaternion};
 use crate::stats::ErrorStats;
 use nalgebra::Vector3;
 use rayon::prelude::*;
-use crate::compliance::Payload;
 use serde::Serialize;
 
 /// Settings of a program compensation.
@@ -550,9 +550,7 @@ pub fn compensate_program(
     let results: Vec<(TargetReport, Vec<Edit>)> = program
         .robtargets()
         .par_iter()
-        .map(|target| {
-            compensate_target(program, &frames, target, comp, &loaded, uncertainty, opts)
-        })
+        .map(|target| compensate_target(program, &frames, target, comp, &loaded, uncertainty, opts))
         .collect();
     for (tr, edits) in results {
         report.edits.extend(edits);

@@ -970,7 +970,11 @@ impl ComplianceStage {
                 None => format!("{n} = {c:.3e}"),
             })
             .collect();
-        outln!(out, "  all requested terms fitted together: {}", all.join(", "));
+        outln!(
+            out,
+            "  all requested terms fitted together: {}",
+            all.join(", ")
+        );
         match &f.calibrated {
             None => outln!(
                 out,

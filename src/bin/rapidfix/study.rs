@@ -374,7 +374,9 @@ pub fn run(a: &StudyArgs) -> Result<()> {
                     pb.inc(1);
                 }
             };
-            let s = run_in_pool(c.threads, || study::compliance(&model, &opts, &sopts, &tick))??;
+            let s = run_in_pool(c.threads, || {
+                study::compliance(&model, &opts, &sopts, &tick)
+            })??;
             if let Some(pb) = &pb {
                 pb.finish_and_clear();
             }
