@@ -214,7 +214,7 @@ fn synthetic_backup(root: &std::path::Path, robot_extra: &str, module: &str) -> 
 }
 
 #[test]
-fn a_backups_base_frame_is_applied_and_a_coordinated_one_refused() {
+fn a_backups_base_frame_is_applied_and_a_coordinated_one_fails_its_targets() {
     let tmp = tempfile::tempdir().unwrap();
     // The calibration pose of an IRB 140 hung from the ceiling 2 m up (base turned half a turn
     // about x): in the world it is at (515, 0, 1288) pointing up.
@@ -249,39 +249,19 @@ fn a_backups_base_frame_is_applied_and_a_coordinated_one_refused() {
     // … and is with it.
     let (code, out, err) = run(&loose, &["--base-frame", "0,0,2000,0,1,0,0"]);
     assert_eq!(code, 0, "{out}{err}");
-    // A base frame coordinated with a track: refused, naming the unit.
+    // A base frame coordinated with a track: the target fails, naming the unit and the line.
     let m = synthetic_backup(
         &tmp.path().join("track"),
         "\\\n      -base_frame_coordinated \"TRACK_1\"",
         module,
     );
-    let (code, _, err) = run(&m, &[]);
-    assert_eq!(code, 1, "{err}");
+    let (code, out, err) = run(&m, &[]);
+    assert_eq!(code, 3, "{err}");
     assert!(
-        err.contains("coordinated with mechanical unit \"TRACK_1\""),
+        err.contains("Cell.mod:2:23: pA: SYSPAR/MOC.cfg:5 robot ROB_1's base frame is coordinated with mechanical unit \"TRACK_1\""),
         "{err}"
     );
-}
-
-/// Every file below `root`, relative, sorted, with its bytes.
-fn tree(root: &std::path::Path) -> Vec<(std::path::PathBuf, Vec<u8>)> {
-    let mut out = Vec::new();
-    let mut stack = vec![root.to_path_buf()];
-    while let Some(d) = stack.pop() {
-        for e in std::fs::read_dir(&d).unwrap() {
-            let p = e.unwrap().path();
-            if p.is_dir() {
-                stack.push(p);
-            } else {
-                out.push((
-                    p.strip_prefix(root).unwrap().to_path_buf(),
-                    std::fs::read(&p).unwrap(),
-                ));
-            }
-        }
-    }
-    out.sort();
-    out
+    assert!(out.contains("compensated and verified: 0"), "{out}");
 }
 
 #[test]
@@ -306,8 +286,8 @@ fn whole_backups_round_trip_as_trees_with_an_identity_calibration() {
         assert_eq!(code, 0, "{name}: {stdout}{stderr}");
         assert!(stdout.contains("(0 modules changed)"), "{stdout}");
         assert_eq!(
-            tree(&out),
-            tree(&dir(name)),
+            common::tree(&out),
+            common::tree(&dir(name)),
             "{name}: every byte of the tree"
         );
     }
@@ -356,8 +336,8 @@ fn a_backup_tree_compensates_with_a_simulated_irb120_and_never_half_writes() {
     ]);
     assert_eq!(c, 0, "{o}{e}");
     let (before, after) = (
-        tree(&dir("irb120_topsy_BACKUP_2024-08-08")),
-        tree(&tmp.path().join("out")),
+        common::tree(&dir("irb120_topsy_BACKUP_2024-08-08")),
+        common::tree(&tmp.path().join("out")),
     );
     assert_eq!(before.len(), after.len());
     let changed: Vec<String> = before
