@@ -618,26 +618,34 @@ impl ComplianceModel {
     /// joints `q`; zero without a table.
     pub fn gravity_torques(&self, q: &[f64; 6], payload: &Payload) -> [f64; 6] {
         let f = self.frames(q);
-        self.torques_of(&f, payload)
+        self.torques_of(&f, payload, [true; 6])
     }
 
-    fn torques_of(&self, f: &Frames, payload: &Payload) -> [f64; 6] {
+    /// The torques of the joints marked in `needed` (the others stay 0).
+    fn torques_of(&self, f: &Frames, payload: &Payload, needed: [bool; 6]) -> [f64; 6] {
         let mut tau = [0.0; 6];
         if !self.transfers_payload() {
             return tau;
         }
         let cog = f.flange.transform_point(&Vector3::from(payload.cog_mm));
-        for j in 0..6 {
+        // Moment arms need the first moments only: Σ m·p of the bodies beyond each joint.
+        let mut moment = [Vector3::zeros(); 6];
+        let mut mass = [0.0; 6];
+        for b in &self.bodies {
+            let k = self.order[b.joint];
+            moment[k] += f.after[b.joint].transform_point(&b.com_local) * b.mass_kg;
+            mass[k] += b.mass_kg;
+        }
+        for k in (0..5).rev() {
+            let (m, w) = (moment[k + 1], mass[k + 1]);
+            moment[k] += m;
+            mass[k] += w;
+        }
+        for j in (0..6).filter(|&j| needed[j]) {
+            let k = self.order[j];
             let mut t = 0.0;
-            for b in &self.bodies {
-                if self.order[b.joint] >= self.order[j] {
-                    t += Self::torque(
-                        f,
-                        j,
-                        &f.after[b.joint].transform_point(&b.com_local),
-                        b.mass_kg,
-                    );
-                }
+            if mass[k] > 0.0 {
+                t += Self::torque(f, j, &(moment[k] / mass[k]), mass[k]);
             }
             t += Self::torque(f, j, &cog, payload.mass_kg);
             tau[j] = t;
@@ -649,7 +657,11 @@ impl ComplianceModel {
     /// torque of a 1 kg weight at its basis point.
     pub fn regressors(&self, q: &[f64; 6], payload: &Payload, out: &mut [f64]) {
         let f = self.frames(q);
-        let tau = self.torques_of(&f, payload);
+        let mut needed = [false; 6];
+        for t in &self.terms {
+            needed[t.joint] = true;
+        }
+        let tau = self.torques_of(&f, payload, needed);
         for (t, term) in self.terms.iter().enumerate() {
             out[t] = match term.point {
                 None => tau[term.joint],
