@@ -102,7 +102,9 @@ fn main() {
         rms_c = r.final_error().rms_mm;
     }
     let (tg, tc) = (median(t_geo), median(t_c));
-    println!("| LM, {n} poses, IRB 1200 compliant truth | parameters | iterations | time (s) | s / iteration | residual RMS (mm) |");
+    println!(
+        "| LM, {n} poses, IRB 1200 compliant truth | parameters | iterations | time (s) | s / iteration | residual RMS (mm) |"
+    );
     println!("|---|---:|---:|---:|---:|---:|");
     println!(
         "| geometric | {} | {it_geo} | {tg:.3} | {:.4} | {rms_geo:.4} |",
@@ -174,7 +176,9 @@ fn main() {
     }
     let (ta, tb) = (median(a), median(b));
     println!();
-    println!("| Pose Redefinition, 10,000 targets | compensated | iterations | time (s) | targets / s |");
+    println!(
+        "| Pose Redefinition, 10,000 targets | compensated | iterations | time (s) | targets / s |"
+    );
     println!("|---|---:|---:|---:|---:|");
     println!(
         "| rigid calibrated robot | {} | {} | {ta:.3} | {:.0} |",

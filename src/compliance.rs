@@ -823,7 +823,7 @@ impl CalibratedCompliance {
             };
             if point.is_some() == table.is_some() {
                 return Err((
-                    format!("{k}"),
+                    k.clone(),
                     "a term has unit_weight_at exactly when the section has no link_masses"
                         .to_string(),
                 ));
@@ -964,6 +964,7 @@ fn term_columns(model: &Model, cm: &ComplianceModel) -> Vec<(usize, usize, usize
 
 /// Fits the geometric parameters `free` plus the terms `active` of `cm` on `data`, from
 /// `start` (extended vector, coefficients last).
+#[allow(clippy::too_many_arguments)]
 fn fit_terms(
     model: &Model,
     cm: &ComplianceModel,

@@ -352,7 +352,8 @@ pub fn resolve_payload(
                         "tool '{name}' ({at}) loaddata has a non-finite mass or cog"
                     ));
                 }
-                if mass == -1.0 || mass == 0.0 || mass < 0.0 {
+                // −1 (RAPID's "not set"), 0 on a real tool, or any other negative mass.
+                if mass <= 0.0 {
                     return Ok((
                         Payload::NONE,
                         Some(format!(

@@ -125,7 +125,12 @@ pub fn run(c: &ModelCommand) -> Result<()> {
                 return write_or_print(output, &pt.table.to_csv(&comment));
             }
             let model = load_model(name)?;
-            let text = serde_json::to_string_pretty(&model_file::model_document(&model))? + "\n";
+            let mut doc = model_file::model_document(&model);
+            // The preset's link masses (joint compliance, `calibrate --compliance`).
+            if let Some(t) = crate::common::load_mass_table(name)? {
+                doc["link_masses"] = t.to_json();
+            }
+            let text = serde_json::to_string_pretty(&doc)? + "\n";
             write_or_print(output, &text)
         }
         ModelCommand::FromDh {
