@@ -564,3 +564,108 @@ fn ur5_real_data_held_out_no_worse_with_compliance() {
         with.rms_mm
     );
 }
+
+#[test]
+fn cli_calibrates_compliance_and_compensates_with_each_tools_payload() {
+    use common::{out, rapidfix};
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let (code, _, err) = out(rapidfix().current_dir(d).args([
+        "simulate",
+        "--model",
+        "irb1200-5-0.9",
+        "--points",
+        "300",
+        "--seed",
+        "2",
+        "--compliance-rad-per-nm",
+        "1.14e-5,2.64e-5",
+        "--payload",
+        "0.3,0,0,50",
+        "-o",
+        "meas.csv",
+    ]));
+    assert_eq!(code, 0, "{err}");
+    let (code, stdout, err) = out(rapidfix().current_dir(d).args([
+        "calibrate",
+        "--model",
+        "irb1200-5-0.9",
+        "--measurements",
+        "meas.csv",
+        "--compliance",
+        "j2,j3",
+        "--payload",
+        "0.3,0,0,50",
+        "--holdout",
+        "0.3",
+        "--no-table-lm",
+        "-o",
+        "cal.json",
+    ]));
+    assert_eq!(code, 0, "{err}");
+    for words in [
+        "measuring payload 0.3 kg at [0, 0, 50] mm (tool0) (--payload)",
+        "<- chosen",
+        "stiffness 1/c2",
+        "N·m/rad",
+        "held-out (RMS / max): geometric",
+    ] {
+        assert!(stdout.contains(words), "{words}: {stdout}");
+    }
+    let doc: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(d.join("cal.json")).unwrap()).unwrap();
+    assert_eq!(doc["version"], 3);
+    assert_eq!(doc["compliance"]["calibration_payload"]["mass_kg"], 0.3);
+    // A module with a 5 kg tool, a reflector-like tool and a placeholder mass.
+    let m = irb1200();
+    let comp = Compensator::new(
+        &m,
+        &m.nominal,
+        ProgramFrame::Base,
+        CompensationOptions::default(),
+    )
+    .unwrap();
+    let q = [0.2, 0.3, -0.1, 0.2, 0.7, -0.3];
+    let p = comp.ik().fk_flange(&q).compose(&Pose {
+        r: nalgebra::Matrix3::identity(),
+        t: Vector3::new(0.0, 0.0, 150.0),
+    });
+    let w = p.quaternion();
+    let c = comp.ik().confdata(&q).unwrap();
+    let t = format!(
+        "[[{:.6},{:.6},{:.6}],[{:.9},{:.9},{:.9},{:.9}],[{},{},{},{}],[9E9,9E9,9E9,9E9,9E9,9E9]]",
+        p.t.x, p.t.y, p.t.z, w[0], w[1], w[2], w[3], c.cf1, c.cf4, c.cf6, c.cfx
+    );
+    let module = format!(
+        "MODULE m\n  PERS tooldata tHeavy:=[TRUE,[[0,0,150],[1,0,0,0]],[5,[0,0,100],[1,0,0,0],0,0,0]];\n  PERS tooldata tUnset:=[TRUE,[[0,0,150],[1,0,0,0]],[-1,[0,0,0],[1,0,0,0],0,0,0]];\n  CONST robtarget pH:={t};\n  CONST robtarget pU:={t};\n  PROC main()\n    MoveL pH,v100,fine,tHeavy;\n    MoveL pU,v100,fine,tUnset;\n  ENDPROC\nENDMODULE\n"
+    );
+    std::fs::write(d.join("prog.mod"), module).unwrap();
+    let (code, stdout, err) = out(rapidfix().current_dir(d).args([
+        "compensate",
+        "prog.mod",
+        "--calibration",
+        "cal.json",
+        "--dry-run",
+    ]));
+    assert_eq!(code, 0, "{err}");
+    assert!(
+        stdout.contains("gravity deflection with each tool's payload"),
+        "{stdout}"
+    );
+    assert!(stdout.contains("tool tHeavy"), "{stdout}");
+    assert!(
+        err.contains("tool 'tUnset'") && err.contains("placeholder"),
+        "{err}"
+    );
+    // Bad flag values are usage errors (exit 2).
+    for args in [
+        vec!["calibrate", "--compliance", "j4"],
+        vec!["calibrate", "--payload", "1,0,0,0"],
+        vec!["calibrate", "--compliance", "j2", "--payload", "-1,0,0,0"],
+        vec!["compensate", "prog.mod", "--payload", "1,2"],
+        vec!["simulate", "-o", "x.csv", "--compliance-rad-per-nm", "1e-5"],
+    ] {
+        let (code, _, err) = out(rapidfix().current_dir(d).args(&args));
+        assert_eq!(code, 2, "{args:?}: {err}");
+    }
+}

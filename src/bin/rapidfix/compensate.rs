@@ -226,7 +226,14 @@ pub(crate) fn compensator(
     // Joint compliance: the real robot deflects under each tool's payload.
     let comp = match &calibration.compliance {
         Some(c) => comp.with_compliance(c.clone()),
-        None => comp,
+        None => {
+            if a.payload.is_some() {
+                eprintln!(
+                    "rapidfix: warning: --payload has no effect: {file} has no joint compliance (calibrate with --compliance j2,j3)"
+                );
+            }
+            comp
+        }
     };
     let info = Some(calibration.information.clone());
     let prior = Prior {
