@@ -873,6 +873,9 @@ pub struct ComplianceOptions {
     pub folds: usize,
     /// Orientation rows' weight, mm per rad (full-pose data).
     pub mm_per_rad: f64,
+    /// Weight the orientation rows by 1/σ of the data instead (as `calibrate --weight-by-std`;
+    /// positions are weighted by their σ whenever the data has them, as in the calibration).
+    pub weight_by_std: bool,
     /// Levenberg-Marquardt settings.
     pub lm: LmOptions,
 }
@@ -917,6 +920,7 @@ struct Rows<'a> {
     terms: Vec<(usize, usize, usize)>,
     regressors: Vec<f64>,
     mm_per_rad: f64,
+    per_pose: Option<Vec<f64>>,
 }
 
 impl Rows<'_> {
@@ -930,7 +934,7 @@ impl Rows<'_> {
             orientation: self.data.orientations.map(|o| OrientationData {
                 measured: o,
                 weight: self.mm_per_rad,
-                per_pose: None,
+                per_pose: self.per_pose.as_deref(),
             }),
             tools: None,
             compliance: Some(ComplianceRows {
@@ -982,6 +986,15 @@ fn fit_terms(
         terms: term_columns(model, cm),
         regressors: cm.regressor_matrix(data.joints, payload),
         mm_per_rad: opts.mm_per_rad,
+        // The calibration's weights: 1/σ of the orientation angles with --weight-by-std.
+        per_pose: match (opts.weight_by_std, data.sigma_rot) {
+            (true, Some(sr)) => Some(
+                sr.iter()
+                    .map(|s| 1.0 / (s.norm_squared() / 3.0).sqrt())
+                    .collect(),
+            ),
+            _ => None,
+        },
     };
     let n = model.n_params();
     let mut set: Vec<usize> = free.to_vec();
@@ -1004,6 +1017,7 @@ pub fn residual_distances(
         terms: term_columns(model, cm),
         regressors: cm.regressor_matrix(data.joints, payload),
         mm_per_rad: 1.0,
+        per_pose: None,
     };
     rows.problem()
         .residuals(params)

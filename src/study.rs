@@ -824,6 +824,7 @@ pub fn compliance(
         payload: opts.reflector,
         folds: opts.folds,
         mm_per_rad: 1000.0,
+        weight_by_std: false,
         lm: study.lm,
     };
     // Held-out true error with the reflector payload on fresh poses.

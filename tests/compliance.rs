@@ -31,6 +31,7 @@ fn copts(payload: Payload) -> ComplianceOptions {
         payload,
         folds: 5,
         mm_per_rad: 1000.0,
+        weight_by_std: false,
         lm: LmOptions::default(),
     }
 }

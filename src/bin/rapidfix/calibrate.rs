@@ -893,6 +893,7 @@ fn compliance_stage(
         payload,
         folds: a.folds,
         mm_per_rad: a.mm_per_rad,
+        weight_by_std: a.weight_by_std,
         lm: rapidfix::identification::LmOptions {
             marquardt_scaling: a.marquardt,
             ..Default::default()
