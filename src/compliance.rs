@@ -908,6 +908,9 @@ pub struct ComplianceFit {
     /// Every requested term fitted (whatever the test admitted): name, coefficient and its
     /// standard deviation, rad/(N·m) — the evidence for or against each term.
     pub all_terms: Vec<(String, f64, Option<f64>)>,
+    /// Information matrix over the model's parameters at the joint fit, the coefficients
+    /// marginalised (`None` when nothing was admitted: the calibration's own applies).
+    pub information: Option<nalgebra::DMatrix<f64>>,
     /// Training residuals of the geometric calibration, mm.
     pub residual_geometric: ErrorStats,
     /// … and with the admitted terms, mm.
@@ -1183,6 +1186,7 @@ pub fn fit(
             cv,
             folds,
             all_terms,
+            information: None,
             calibrated: None,
             params: cal.params.clone(),
             residual_geometric,
@@ -1218,11 +1222,38 @@ pub fn fit(
             r.std_dev.as_ref().map(|s| s[pos])
         })
         .collect();
+    // Information over the geometric parameters with the coefficients marginalised (Schur
+    // complement I_gg − I_gc I_cc⁻¹ I_cg), at the joint fit: what compensation propagates.
+    let information = {
+        let rows = Rows {
+            model,
+            data,
+            terms: term_columns(model, &kept),
+            regressors: kept.regressor_matrix(data.joints, &opts.payload),
+            mm_per_rad: opts.mm_per_rad,
+            per_pose: None,
+        };
+        let mut p = r.params[..n].to_vec();
+        p.extend(&coefficients);
+        crate::identification::pose_information_matrix(&rows.problem(), &p, r.free.len()).and_then(
+            |info| {
+                let k = coefficients.len();
+                let igg = info.view((0, 0), (n, n)).into_owned();
+                let igc = info.view((0, n), (n, k)).into_owned();
+                let icc = info.view((n, n), (k, k)).into_owned();
+                let inv = icc.try_inverse()?;
+                let m = &igg - &igc * inv * igc.transpose();
+                let m = (&m + m.transpose()) * 0.5;
+                Some(m)
+            },
+        )
+    };
     Ok(ComplianceFit {
         requested: cm,
         cv,
         folds,
         all_terms,
+        information,
         calibrated: Some(CalibratedCompliance {
             model: kept,
             coefficients,

@@ -437,6 +437,9 @@ pub fn run(a: &CalibrateArgs) -> Result<()> {
         Some(c) => {
             let mut k = result.cal.clone();
             k.params = c.fit.params.clone();
+            if let Some(info) = &c.fit.information {
+                k.information = Some(info.clone());
+            }
             cal_with = k;
             &cal_with
         }
