@@ -172,6 +172,15 @@ pub fn check_program(
         ..ProgramOptions::default()
     };
     let limits = *comp.ik().limits_rad();
+    // With joint compliance the real robot deflects under each tool's loaddata payload.
+    let mut payload_warnings = Vec::new();
+    let loaded = crate::compensation::program::payload_compensators(
+        program,
+        &frames,
+        comp,
+        &popts,
+        &mut payload_warnings,
+    );
     let targets = program
         .robtargets()
         .iter()
@@ -299,7 +308,21 @@ pub fn check_program(
                 ));
             }
             if calibrated {
-                let e = PoseError::between(&resolved.desired, &comp.real_tcp(&sol.q, &resolved.spec));
+                let real = t
+                    .tool
+                    .as_ref()
+                    .and_then(|n| loaded.get(&n.to_ascii_lowercase()))
+                    .unwrap_or(comp);
+                if let Some(n) = &t.tool {
+                    let named = format!("tool '{n}'");
+                    t.warnings.extend(
+                        payload_warnings
+                            .iter()
+                            .filter(|w| w.contains(&named) || !w.starts_with("tool '"))
+                            .cloned(),
+                    );
+                }
+                let e = PoseError::between(&resolved.desired, &real.real_tcp(&sol.q, &resolved.spec));
                 t.predicted_error_mm = Some(e.position_mm);
                 t.predicted_error_deg = Some(e.angle_rad.to_degrees());
             }

@@ -357,7 +357,7 @@ pub fn resolve_payload(
                     return Ok((
                         Payload::NONE,
                         Some(format!(
-                            "tool '{name}' ({at}) has loaddata mass {mass} kg, a placeholder: its targets are compensated for the deflection without payload; set the tool's real mass and cog in the tooldata, or give --payload kg,cx,cy,cz"
+                            "tool '{name}' ({at}) has loaddata mass {mass} kg, a placeholder: its targets are compensated for the deflection without payload; set the tool's real mass and cog in the tooldata (or give compensate --payload kg,cx,cy,cz)"
                         )),
                     ));
                 }
@@ -567,7 +567,7 @@ pub fn compensate_program(
 /// One compensator per tool (lower-case name) carrying that tool's payload, when the
 /// calibration has joint compliance (empty otherwise: every target uses `comp`). Warnings about
 /// placeholder masses and torque bases that cannot transfer go to `warnings`, once each.
-fn payload_compensators(
+pub(crate) fn payload_compensators(
     program: &Program,
     frames: &Frames<'_>,
     comp: &Compensator,

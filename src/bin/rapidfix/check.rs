@@ -164,6 +164,11 @@ pub fn run(a: &CheckArgs) -> Result<u8> {
                 if loaded[i].is_none() {
                     let cal = model_file::CalibrationFile::load(&specs[i].path)?;
                     let c = checker(&cal.model, &cal.parameters)?;
+                    // Joint compliance: predicted errors with each tool's loaddata payload.
+                    let c = match &cal.compliance {
+                        Some(k) => c.with_compliance(k.clone()),
+                        None => c,
+                    };
                     loaded[i] = Some((cal.model.name.clone(), c));
                 }
                 let (name, comp) = loaded[i].as_ref().expect("loaded above");
