@@ -184,6 +184,7 @@ impl Problem<'_> {
             sigma: self.sigma,
             orientation: None,
             tools: None,
+            compliance: None,
         }
     }
 }
@@ -231,12 +232,52 @@ pub struct PoseProblem<'a> {
     pub orientation: Option<OrientationData<'a>>,
     /// Several reflectors per pose.
     pub tools: Option<ToolAssignment<'a>>,
+    /// Joint compliance terms ([`crate::compliance`]): coefficients appended to the extended
+    /// vector that deflect the joints, `q_j + Σ_t x_t · g_t(pose)`.
+    pub compliance: Option<ComplianceRows<'a>>,
+}
+
+/// Joint-compliance terms of a [`PoseProblem`]: term `t` adds `params[param] · g_t(i)` to the
+/// joint `joint` of pose `i`, with the regressor `g_t(i)` (a gravity torque, N·m) fixed per pose.
+/// Its Jacobian column is the joint's own column times `g_t(i)` (exact: the joint's `Rz`
+/// parameter and the joint variable enter the chain as one sum).
+#[derive(Debug, Clone, Copy)]
+pub struct ComplianceRows<'a> {
+    /// Per term: (joint index 0–5, parameter index of that joint's `Rz` op, index of the
+    /// coefficient in the extended vector).
+    pub terms: &'a [(usize, usize, usize)],
+    /// Regressors, row-major: `regressors[i * terms.len() + t]`.
+    pub regressors: &'a [f64],
+}
+
+impl ComplianceRows<'_> {
+    /// The deflected joints of pose `i` for the extended parameters.
+    #[inline]
+    pub fn joints(&self, params: &[f64], q: &[f64; 6], i: usize) -> [f64; 6] {
+        let nt = self.terms.len();
+        let mut out = *q;
+        for (t, &(j, _, p)) in self.terms.iter().enumerate() {
+            out[j] += params[p] * self.regressors[i * nt + t];
+        }
+        out
+    }
 }
 
 impl PoseProblem<'_> {
     /// Length of the parameter vector (model parameters + extra tool translations).
     pub fn n_total(&self) -> usize {
-        self.model.n_params() + self.tools.map(|t| 3 * t.extra.len()).unwrap_or(0)
+        self.model.n_params()
+            + self.tools.map(|t| 3 * t.extra.len()).unwrap_or(0)
+            + self.compliance.map(|c| c.terms.len()).unwrap_or(0)
+    }
+
+    /// The joints of pose `i` as the chain sees them (deflected by the compliance terms).
+    #[inline]
+    fn row_joints(&self, params: &[f64], i: usize) -> [f64; 6] {
+        match &self.compliance {
+            Some(c) => c.joints(params, &self.joints[i], i),
+            None => self.joints[i],
+        }
     }
 
     /// Rows per pose (3, or 6 with orientation).
@@ -265,7 +306,8 @@ impl PoseProblem<'_> {
     pub fn predict_pose(&self, params: &[f64], i: usize) -> Pose {
         let mut buf = Vec::new();
         let p = self.row_params(params, i, &mut buf);
-        self.pre.compose(&self.model.fk(p, &self.joints[i]))
+        self.pre
+            .compose(&self.model.fk(p, &self.row_joints(params, i)))
     }
 
     /// The rows' chains with `params` fixed ([`RowEvaluator`]), for passes over every row.
@@ -301,6 +343,7 @@ impl PoseProblem<'_> {
             .collect();
         RowEvaluator {
             problem: *self,
+            params: params.to_vec(),
             qsc,
             chains,
             scratch: JacobianScratch::default(),
@@ -395,13 +438,15 @@ impl PoseProblem<'_> {
 #[derive(Debug, Clone)]
 pub struct RowEvaluator<'a> {
     problem: PoseProblem<'a>,
+    /// The parameters (the compliance terms deflect the joints with them).
+    params: Vec<f64>,
     qsc: Option<&'a [JointSinCos]>,
     chains: Vec<PreparedChain>,
     scratch: JacobianScratch,
     one: Vec<f64>,
 }
 
-impl RowEvaluator<'_> {
+impl<'a> RowEvaluator<'a> {
     fn chain(&self, i: usize) -> &PreparedChain {
         match self.problem.tools {
             Some(t) => &self.chains[t.tool_of_row[i]],
@@ -412,11 +457,25 @@ impl RowEvaluator<'_> {
     /// Predicted measured pose of row `i` in the device frame ([`PoseProblem::predict_pose`],
     /// to rounding: the chain is applied to the registration).
     pub fn pose(&self, i: usize) -> Pose {
-        self.chain(i).fk_from_table(
-            &self.problem.pre,
-            &self.problem.joints[i],
-            self.qsc.map(|t| &t[i]),
-        )
+        let q = self.row_joints(i);
+        self.chain(i)
+            .fk_from_table(&self.problem.pre, &q, self.row_sin_cos(i))
+    }
+
+    /// The joints of row `i` as the chain sees them (deflected by compliance terms).
+    #[inline]
+    fn row_joints(&self, i: usize) -> [f64; 6] {
+        self.problem.row_joints(&self.params, i)
+    }
+
+    /// The sines and cosines of row `i`'s joints, when the joints do not depend on the
+    /// parameters (no compliance terms).
+    #[inline]
+    fn row_sin_cos(&self, i: usize) -> Option<&'a JointSinCos> {
+        match self.problem.compliance {
+            None => self.qsc.map(|t| &t[i]),
+            Some(_) => None,
+        }
     }
 
     /// [`PoseProblem::row_jacobian`] of row `i`, computed as the chain's Jacobian rotated into
@@ -429,16 +488,12 @@ impl RowEvaluator<'_> {
         let n = problem.model.n_params();
         let nt = problem.n_total();
         let rows = if orientation { 6 } else { 3 };
+        let q = self.row_joints(i);
         let chain = match problem.tools {
             Some(t) => &self.chains[t.tool_of_row[i]],
             None => &self.chains[0],
         };
-        let tcp = chain.jacobian(
-            &problem.joints[i],
-            orientation,
-            &mut self.one,
-            &mut self.scratch,
-        );
+        let tcp = chain.jacobian(&q, orientation, &mut self.one, &mut self.scratch);
         let one = &self.one;
         out.clear();
         out.resize(rows * nt, 0.0);
@@ -456,6 +511,9 @@ impl RowEvaluator<'_> {
             }
         }
         self.move_tool_columns(i, rows, out);
+        if let Some(c) = &problem.compliance {
+            append_compliance_columns(c, i, rows, nt, out);
+        }
         problem.pre.compose(&tcp)
     }
 
@@ -489,10 +547,11 @@ impl RowEvaluator<'_> {
         out.clear();
         out.resize(rows * nt, 0.0);
         // The chain starts at the registration: columns and pose come out in the device frame.
+        let q = self.row_joints(i);
         let pose = chain.jacobian_into(
             &problem.pre,
-            &problem.joints[i],
-            self.qsc.map(|t| &t[i]),
+            &q,
+            self.row_sin_cos(i),
             orientation,
             out,
             nt,
@@ -500,6 +559,9 @@ impl RowEvaluator<'_> {
         );
         debug_assert!(n <= nt);
         self.move_tool_columns(i, rows, out);
+        if let Some(c) = &problem.compliance {
+            append_compliance_columns(c, i, rows, nt, out);
+        }
         pose
     }
 }
@@ -614,6 +676,24 @@ impl PoseProblem<'_> {
     }
 }
 
+/// The compliance coefficients' Jacobian columns of pose `i`: the deflected joint's column
+/// (its `Rz` parameter's, already in `out`) times the term's regressor.
+fn append_compliance_columns(
+    c: &ComplianceRows<'_>,
+    i: usize,
+    rows: usize,
+    nt: usize,
+    out: &mut [f64],
+) {
+    let n_terms = c.terms.len();
+    for (t, &(_, theta, p)) in c.terms.iter().enumerate() {
+        let g = c.regressors[i * n_terms + t];
+        for r in 0..rows {
+            out[r * nt + p] = out[r * nt + theta] * g;
+        }
+    }
+}
+
 fn distances(res: &[Vector3<f64>]) -> Vec<f64> {
     res.iter().map(|r| r.norm()).collect()
 }
@@ -653,9 +733,14 @@ pub fn levenberg_marquardt_pose(
     opts: &LmOptions,
 ) -> LmResult {
     let mut params = start.to_vec();
-    // The joints' sines and cosines, once for all passes of this run.
-    let qsc = joint_sin_cos(problem.joints);
-    let mut res = problem.residuals_with(&params, Some(&qsc));
+    // The joints' sines and cosines, once for all passes of this run (when they do not depend
+    // on the parameters).
+    let qsc = problem
+        .compliance
+        .is_none()
+        .then(|| joint_sin_cos(problem.joints));
+    let qsc = qsc.as_deref();
+    let mut res = problem.residuals_with(&params, qsc);
     let mut cost = problem.cost(&res);
     let mut history = vec![IterationStats {
         iteration: 0,
@@ -689,7 +774,7 @@ pub fn levenberg_marquardt_pose(
     let mut g_final: Option<DMatrix<f64>> = None;
     while iterations < opts.max_iterations {
         let (g, jtb_raw, pre_reduced) =
-            problem.normal_equations_and_reduced(&params, free, prev_qr, Some(&qsc));
+            problem.normal_equations_and_reduced(&params, free, prev_qr, qsc);
         // Column scaling to unit norm: a change of variables Δ = S Δs that leaves the minimiser
         // of each damped subproblem unchanged when the damping is expressed in original units.
         let scale: Vec<f64> = (0..nf)
@@ -789,7 +874,7 @@ pub fn levenberg_marquardt_pose(
             for (c, &p) in free.iter().enumerate() {
                 trial[p] += step_s[c] * scale[c];
             }
-            let trial_res = problem.residuals_with(&trial, Some(&qsc));
+            let trial_res = problem.residuals_with(&trial, qsc);
             let trial_cost = problem.cost(&trial_res);
             if trial_cost.is_finite() && trial_cost < cost {
                 let rel = (cost - trial_cost) / cost.max(f64::MIN_POSITIVE);
