@@ -1,0 +1,239 @@
+//! The speed work on compensation and the RAPID layer (issue 15) must change no compensated
+//! module: every output byte equals the one the code wrote before those optimisations.
+//!
+//! `tests/golden/compensation_sha256.tsv` holds the SHA-256 of what `rapidfix compensate`
+//! wrote (and of its `--json` summary) before the optimisations, for the samples in
+//! `rapid_samples/`, every module of `../shared/rapid_corpus` (with and without a default tool)
+//! and two generated modules (wrist on and off the quadrant borders). Only hashes are stored:
+//! no corpus data is copied into the project. To re-create the table after a *deliberate*
+//! output change: `RAPIDFIX_WRITE_GOLDEN=1 cargo test --release --test compensation_golden`.
+
+mod common;
+
+use nalgebra::Vector3;
+use rapidfix::ik::Ik;
+use rapidfix::kinematics::Pose;
+use sha2::{Digest, Sha256};
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+const TABLE: &str = "tests/golden/compensation_sha256.tsv";
+
+fn sha(bytes: &[u8]) -> String {
+    Sha256::digest(bytes)
+        .iter()
+        .fold(String::new(), |mut s, b| {
+            let _ = write!(s, "{b:02x}");
+            s
+        })
+}
+
+/// The compensation benchmark's module (benches/compensation.rs), small: `n` inline MoveL
+/// targets on a grid, the tool down and turned by `tilt_rad`.
+fn generated(n: usize, ik: &Ik, tilt_rad: f64) -> String {
+    let tool = Pose::from_xyz_zyx(Vector3::new(0.0, 0.0, 130.0), 0.0, 0.0, 0.0);
+    let mut s = String::from(
+        "MODULE Big\r\n  PERS tooldata tSpindle:=[TRUE,[[0,0,130],[1,0,0,0]],[2,[0,0,80],[1,0,0,0],0,0,0]];\r\n  PROC main()\r\n",
+    );
+    let side = (n as f64).sqrt().ceil() as usize;
+    let mut hint = [0.0, 0.2, 0.1, 0.0, 1.0, 0.0];
+    for k in 0..n {
+        let (i, j) = (k % side, k / side);
+        let x = 350.0 + 300.0 * i as f64 / side as f64;
+        let y = -150.0 + 300.0 * j as f64 / side as f64;
+        let z = 150.0 + 20.0 * (x / 50.0).sin();
+        let p = Pose::from_xyz_zyx(
+            Vector3::new(x, y, z),
+            0.8 * tilt_rad,
+            std::f64::consts::PI - tilt_rad,
+            0.5 * tilt_rad,
+        );
+        let sol = ik
+            .nearest(&p.compose(&tool.inverse()), &hint)
+            .expect("reachable");
+        hint = sol.q;
+        let c = ik.confdata(&sol.q).expect("confdata");
+        let q = p.quaternion();
+        let _ = write!(
+            s,
+            "    MoveL [[{x:.3},{y:.3},{z:.3}],[{:.8},{:.8},{:.8},{:.8}],[{},{},{},{}],[9E+09,9E+09,9E+09,9E+09,9E+09,9E+09]], v200, z1, tSpindle;\r\n",
+            q[0], q[1], q[2], q[3], c.cf1, c.cf4, c.cf6, c.cfx
+        );
+    }
+    s.push_str("  ENDPROC\r\nENDMODULE\r\n");
+    s
+}
+
+/// One row: `case`, exit code, SHA-256 of the written module (`-` when none), SHA-256 of the
+/// `--json` stdout.
+fn compensate(dir: &Path, case: &str, input: &Path, extra: &[&str]) -> String {
+    let out = dir.join("out.mod");
+    let _ = std::fs::remove_file(&out);
+    let mut cmd = common::rapidfix();
+    cmd.current_dir(dir)
+        .arg("compensate")
+        .arg(input)
+        .args([
+            "--calibration",
+            "calibration.json",
+            "--allow-partial",
+            "--json",
+        ])
+        .args(["--jobs", "2", "-o", "out.mod"])
+        .args(extra);
+    let o = cmd.output().expect("runs");
+    let module = std::fs::read(&out).map_or_else(|_| "-".to_string(), |b| sha(&b));
+    format!(
+        "{case}\t{}\t{module}\t{}\n",
+        o.status.code().unwrap_or(-1),
+        sha(&o.stdout)
+    )
+}
+
+/// Every file under `root`, sorted, as `path\tsha` lines.
+fn tree_hashes(root: &Path) -> String {
+    fn walk(root: &Path, dir: &Path, out: &mut Vec<(String, String)>) {
+        for e in std::fs::read_dir(dir).unwrap() {
+            let p = e.unwrap().path();
+            if p.is_dir() {
+                walk(root, &p, out);
+            } else {
+                let rel = p.strip_prefix(root).unwrap().to_string_lossy().into_owned();
+                out.push((rel, sha(&std::fs::read(&p).unwrap())));
+            }
+        }
+    }
+    let mut v = Vec::new();
+    walk(root, root, &mut v);
+    v.sort();
+    v.into_iter().map(|(p, h)| format!("{p}\t{h}\n")).collect()
+}
+
+/// The IRB 120 controller backup compensated as a whole tree with a simulated IRB 120
+/// calibration: one row per file written.
+fn backup_tree(dir: &Path, shared: &Path) -> String {
+    let run = |args: &[&str]| common::out(common::rapidfix().current_dir(dir).args(args));
+    let (c, _, e) = run(&[
+        "simulate", "--model", "irb120", "--points", "40", "-o", "m120.csv",
+    ]);
+    assert_eq!(c, 0, "{e}");
+    let (c, _, e) = run(&[
+        "calibrate",
+        "--model",
+        "irb120",
+        "--measurements",
+        "m120.csv",
+        "-o",
+        "cal120.json",
+    ]);
+    assert_eq!(c, 0, "{e}");
+    let b = shared.join("backups/irb120_topsy_BACKUP_2024-08-08");
+    let (c, _, e) = run(&[
+        "compensate",
+        b.to_str().unwrap(),
+        "--calibration",
+        "cal120.json",
+        "--out-dir",
+        "tree",
+        "--allow-partial",
+    ]);
+    assert_eq!(c, 0, "{e}");
+    let cal = std::fs::read(dir.join("cal120.json")).unwrap();
+    let mut rows = format!("backup calibration cal120.json\t0\t{}\t-\n", sha(&cal));
+    for l in tree_hashes(&dir.join("tree")).lines() {
+        let (p, h) = l.split_once('\t').unwrap();
+        rows += &format!("backup irb120 {p}\t0\t{h}\t-\n");
+    }
+    rows
+}
+
+#[test]
+fn compensated_modules_are_byte_identical_to_the_pre_optimisation_output() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (c, _, e) = common::out(common::rapidfix().current_dir(tmp.path()).arg("calibrate"));
+    assert_eq!(c, 0, "{e}");
+    let cal = std::fs::read(tmp.path().join("calibration.json")).unwrap();
+    let mut rows = format!("calibration.json\t0\t{}\t-\n", sha(&cal));
+
+    let mut samples: Vec<PathBuf> = std::fs::read_dir(common::sample(""))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
+    samples.sort();
+    for p in &samples {
+        let name = p.file_name().unwrap().to_string_lossy().into_owned();
+        rows += &compensate(tmp.path(), &format!("sample {name}"), p, &[]);
+    }
+
+    let ik = Ik::from_model(&rapidfix::robots::irb140()).unwrap();
+    for (label, tilt) in [("on quadrant borders", 0.0), ("off the borders", 0.3)] {
+        let text = generated(400, &ik, tilt);
+        let p = tmp.path().join("generated.mod");
+        std::fs::write(&p, &text).unwrap();
+        rows += &format!("generated input {label}\t0\t{}\t-\n", sha(text.as_bytes()));
+        rows += &compensate(tmp.path(), &format!("generated {label}"), &p, &[]);
+    }
+
+    let shared = common::shared_dir();
+    if let Some(shared) = &shared {
+        let mut corpus: Vec<PathBuf> = std::fs::read_dir(shared.join("rapid_corpus"))
+            .unwrap()
+            .map(|e| e.unwrap().path())
+            .filter(|p| {
+                let ext = p
+                    .extension()
+                    .map(|e| e.to_string_lossy().to_ascii_lowercase());
+                matches!(ext.as_deref(), Some("mod" | "prg" | "sys"))
+            })
+            .collect();
+        corpus.sort();
+        for p in &corpus {
+            let name = p.file_name().unwrap().to_string_lossy().into_owned();
+            rows += &compensate(tmp.path(), &format!("corpus {name}"), p, &[]);
+            rows += &compensate(
+                tmp.path(),
+                &format!("corpus {name} --tool tool0"),
+                p,
+                &["--tool", "tool0"],
+            );
+        }
+    }
+
+    if let Some(shared) = &shared {
+        rows += &backup_tree(tmp.path(), shared);
+    }
+
+    let table = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join(TABLE);
+    if std::env::var_os("RAPIDFIX_WRITE_GOLDEN").is_some() {
+        assert!(shared.is_some(), "the table needs ../shared");
+        std::fs::create_dir_all(table.parent().unwrap()).unwrap();
+        std::fs::write(&table, &rows).unwrap();
+        return;
+    }
+    let expected = std::fs::read_to_string(&table).expect("tests/golden/compensation_sha256.tsv");
+    let expected: Vec<&str> = expected
+        .lines()
+        .filter(|l| shared.is_some() || !(l.starts_with("corpus ") || l.starts_with("backup ")))
+        .collect();
+    let got: Vec<&str> = rows.lines().collect();
+    assert_eq!(got.len(), expected.len(), "number of cases");
+    let differ: Vec<String> = got
+        .iter()
+        .zip(&expected)
+        .filter(|(g, e)| g != e)
+        .map(|(g, e)| format!("got      {g}\nexpected {e}"))
+        .collect();
+    assert!(
+        differ.is_empty(),
+        "{} of {} cases differ from the pre-optimisation output:\n{}",
+        differ.len(),
+        got.len(),
+        differ.join("\n")
+    );
+    // The table covers real work: most of its modules were written with corrected numbers.
+    let written = got
+        .iter()
+        .filter(|l| l.split('\t').nth(2) != Some("-"))
+        .count();
+    assert!(written >= 30, "only {written} modules written");
+}
