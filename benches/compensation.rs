@@ -219,6 +219,18 @@ fn run(dir: &std::path::Path, n: usize, tilt: f64, comp: &Compensator, unc: &Unc
     let text = module(n, comp.ik(), tilt);
     let input = dir.join("big.mod");
     std::fs::write(&input, &text).unwrap();
+    // RAPIDFIX_BENCH_KEEP=DIR keeps the generated modules there, to time or profile the
+    // whole `rapidfix compensate` command on them.
+    if let Some(keep) = std::env::var_os("RAPIDFIX_BENCH_KEEP") {
+        let keep = std::path::PathBuf::from(keep);
+        std::fs::create_dir_all(&keep).unwrap();
+        let name = if tilt == 0.0 {
+            "border.mod"
+        } else {
+            "tilted.mod"
+        };
+        std::fs::write(keep.join(name), &text).unwrap();
+    }
     let t0 = Instant::now();
     let prog = rapid::read(&input).unwrap();
     let t_parse = t0.elapsed().as_secs_f64();

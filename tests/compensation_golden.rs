@@ -6,7 +6,8 @@
 //! `rapid_samples/`, every module of `../shared/rapid_corpus` (with and without a default tool)
 //! and two generated modules (wrist on and off the quadrant borders). Only hashes are stored:
 //! no corpus data is copied into the project. To re-create the table after a *deliberate*
-//! output change: `RAPIDFIX_WRITE_GOLDEN=1 cargo test --release --test compensation_golden`.
+//! output change: `RAPIDFIX_WRITE_GOLDEN=1 cargo test --release --test compensation_golden`
+//! (with `RAPIDFIX_GOLDEN_BIN=PATH` to take the outputs of another build of `rapidfix`).
 
 mod common;
 
@@ -64,12 +65,45 @@ fn generated(n: usize, ik: &Ik, tilt_rad: f64) -> String {
     s
 }
 
+/// The `--json` summary with every number to 10 significant digits: the figures (errors,
+/// uncertainties) are compared to that precision, the written modules byte for byte.
+fn json_rounded(stdout: &[u8]) -> String {
+    fn round(v: &mut serde_json::Value) {
+        match v {
+            serde_json::Value::Number(n) => {
+                if let Some(f) = n.as_f64().filter(|_| !n.is_i64() && !n.is_u64()) {
+                    *v = serde_json::Value::String(format!("{f:.9e}"));
+                }
+            }
+            serde_json::Value::Array(a) => a.iter_mut().for_each(round),
+            serde_json::Value::Object(o) => o.values_mut().for_each(round),
+            _ => {}
+        }
+    }
+    match serde_json::from_slice::<serde_json::Value>(stdout) {
+        Ok(mut v) => {
+            round(&mut v);
+            v.to_string()
+        }
+        Err(_) => String::from_utf8_lossy(stdout).into_owned(),
+    }
+}
+
+/// The binary under test; `RAPIDFIX_GOLDEN_BIN` names another (the pre-optimisation build,
+/// to write the table from it).
+fn rapidfix() -> assert_cmd::Command {
+    match std::env::var_os("RAPIDFIX_GOLDEN_BIN") {
+        Some(bin) => assert_cmd::Command::new(bin),
+        None => common::rapidfix(),
+    }
+}
+
 /// One row: `case`, exit code, SHA-256 of the written module (`-` when none), SHA-256 of the
 /// `--json` stdout.
 fn compensate(dir: &Path, case: &str, input: &Path, extra: &[&str]) -> String {
     let out = dir.join("out.mod");
     let _ = std::fs::remove_file(&out);
-    let mut cmd = common::rapidfix();
+    let mut cmd = rapidfix();
     cmd.current_dir(dir)
         .arg("compensate")
         .arg(input)
@@ -82,11 +116,12 @@ fn compensate(dir: &Path, case: &str, input: &Path, extra: &[&str]) -> String {
         .args(["--jobs", "2", "-o", "out.mod"])
         .args(extra);
     let o = cmd.output().expect("runs");
+    let json = json_rounded(&o.stdout);
     let module = std::fs::read(&out).map_or_else(|_| "-".to_string(), |b| sha(&b));
     format!(
         "{case}\t{}\t{module}\t{}\n",
         o.status.code().unwrap_or(-1),
-        sha(&o.stdout)
+        sha(json.as_bytes())
     )
 }
 
@@ -112,7 +147,7 @@ fn tree_hashes(root: &Path) -> String {
 /// The IRB 120 controller backup compensated as a whole tree with a simulated IRB 120
 /// calibration: one row per file written.
 fn backup_tree(dir: &Path, shared: &Path) -> String {
-    let run = |args: &[&str]| common::out(common::rapidfix().current_dir(dir).args(args));
+    let run = |args: &[&str]| common::out(rapidfix().current_dir(dir).args(args));
     let (c, _, e) = run(&[
         "simulate", "--model", "irb120", "--points", "40", "-o", "m120.csv",
     ]);
@@ -150,7 +185,7 @@ fn backup_tree(dir: &Path, shared: &Path) -> String {
 #[test]
 fn compensated_modules_are_byte_identical_to_the_pre_optimisation_output() {
     let tmp = tempfile::tempdir().unwrap();
-    let (c, _, e) = common::out(common::rapidfix().current_dir(tmp.path()).arg("calibrate"));
+    let (c, _, e) = common::out(rapidfix().current_dir(tmp.path()).arg("calibrate"));
     assert_eq!(c, 0, "{e}");
     let cal = std::fs::read(tmp.path().join("calibration.json")).unwrap();
     let mut rows = format!("calibration.json\t0\t{}\t-\n", sha(&cal));

@@ -147,7 +147,11 @@ pub struct PoseError {
 impl PoseError {
     /// The error of `real` relative to `desired`.
     pub fn between(desired: &Pose, real: &Pose) -> PoseError {
-        let e = desired.inverse().compose(real);
+        PoseError::of(&desired.inverse().compose(real))
+    }
+
+    /// The error given as the pose `e = P_d⁻¹ · P_real`.
+    pub fn of(e: &Pose) -> PoseError {
         let rv = e.rotation_vector();
         PoseError {
             dx_mm: [e.t.x, e.t.y, e.t.z],
@@ -416,9 +420,11 @@ impl Compensator {
         let mut history = Vec::new();
         let mut before = None;
         let mut iterations = 0;
+        let desired_inv = desired.inverse();
         loop {
-            let real = self.real_tcp(&sol.q, tool);
-            let err = PoseError::between(desired, &real);
+            // E = P_d⁻¹ · FK_real(q): the residual, and the correction of the next step.
+            let real_in_desired = desired_inv.compose(&self.real_tcp(&sol.q, tool));
+            let err = PoseError::of(&real_in_desired);
             history.push((err.position_mm, err.angle_rad));
             let before = *before.get_or_insert(err);
             if err.position_mm <= self.opts.tol_mm && err.angle_rad <= self.opts.tol_rad {
@@ -442,7 +448,7 @@ impl Compensator {
                     residual_rad: err.angle_rad,
                 });
             }
-            (x_c, sol) = self.step(desired, tool, &x_c, &sol)?;
+            (x_c, sol) = self.step_by(tool, &x_c, &sol, &real_in_desired)?;
             iterations += 1;
             // Corrections are of the order of mrad; a large change of a joint means the target
             // sits at a singularity where the same configuration needs a very different pose.
@@ -473,8 +479,18 @@ impl Compensator {
         x_c: &Pose,
         sol: &IkSolution,
     ) -> Result<(Pose, IkSolution), TargetFailure> {
-        let real = self.real_tcp(&sol.q, tool);
-        let e = desired.inverse().compose(&real);
+        let e = desired.inverse().compose(&self.real_tcp(&sol.q, tool));
+        self.step_by(tool, x_c, sol, &e)
+    }
+
+    /// [`Compensator::step`] with the error `e = P_d⁻¹ · FK_real(q)` already known.
+    fn step_by(
+        &self,
+        tool: &ToolSpec,
+        x_c: &Pose,
+        sol: &IkSolution,
+        e: &Pose,
+    ) -> Result<(Pose, IkSolution), TargetFailure> {
         let next = x_c.compose(&e.inverse());
         let tool_inv = self.ik_tool(tool).inverse();
         let flange = next.compose(&tool_inv);

@@ -354,8 +354,32 @@ fn resolve_wobj(name: Option<&str>, programs: &[&Program]) -> Result<Pose, Strin
 /// Tool and work-object frames resolved once per name (case-insensitive, as RAPID).
 pub(crate) struct Frames<'a> {
     pub(crate) programs: Vec<&'a Program>,
-    pub(crate) tools: std::sync::Mutex<std::collections::HashMap<String, Result<Pose, String>>>,
-    pub(crate) wobjs: std::sync::Mutex<std::collections::HashMap<String, Result<Pose, String>>>,
+    tools: std::sync::Mutex<Vec<(String, Result<Pose, String>)>>,
+    wobjs: std::sync::Mutex<Vec<(String, Result<Pose, String>)>>,
+}
+
+/// The cached frame of `name` (a program has a handful of tools and work objects: a linear
+/// scan without building a key), else `resolve` it once and remember it.
+fn cached(
+    cache: &std::sync::Mutex<Vec<(String, Result<Pose, String>)>>,
+    name: &str,
+    resolve: impl FnOnce() -> Result<Pose, String>,
+) -> Result<Pose, String> {
+    let find = |m: &[(String, Result<Pose, String>)]| {
+        m.iter()
+            .find(|(k, _)| k.eq_ignore_ascii_case(name))
+            .map(|(_, r)| r.clone())
+    };
+    if let Some(r) = cache.lock().ok().and_then(|m| find(&m)) {
+        return r;
+    }
+    let r = resolve();
+    if let Ok(mut m) = cache.lock()
+        && find(&m).is_none()
+    {
+        m.push((name.to_string(), r.clone()));
+    }
+    r
 }
 
 impl<'a> Frames<'a> {
@@ -371,27 +395,13 @@ impl<'a> Frames<'a> {
     }
 
     fn tool(&self, name: &str) -> Result<Pose, String> {
-        let key = name.to_ascii_lowercase();
-        if let Some(r) = self.tools.lock().ok().and_then(|m| m.get(&key).cloned()) {
-            return r;
-        }
-        let r = resolve_tool(name, &self.programs);
-        if let Ok(mut m) = self.tools.lock() {
-            m.insert(key, r.clone());
-        }
-        r
+        cached(&self.tools, name, || resolve_tool(name, &self.programs))
     }
 
     fn wobj(&self, name: Option<&str>) -> Result<Pose, String> {
-        let key = name.unwrap_or("wobj0").to_ascii_lowercase();
-        if let Some(r) = self.wobjs.lock().ok().and_then(|m| m.get(&key).cloned()) {
-            return r;
-        }
-        let r = resolve_wobj(name, &self.programs);
-        if let Ok(mut m) = self.wobjs.lock() {
-            m.insert(key, r.clone());
-        }
-        r
+        cached(&self.wobjs, name.unwrap_or("wobj0"), || {
+            resolve_wobj(name, &self.programs)
+        })
     }
 }
 
@@ -585,7 +595,23 @@ pub(crate) fn resolve(
             "zero quaternion [0,0,0,0]: an undefined-position placeholder, left as it is".into(),
         ));
     }
-    let pairs = target.tool_wobj_pairs();
+    // Usually every move uses the target with one tool/wobj pair: check that without building
+    // the list of pairs.
+    let mut motions = target.usages.iter().filter(|u| u.role.is_motion());
+    let same = |a: &Option<String>, b: &Option<String>| match (a, b) {
+        (Some(a), Some(b)) => a.eq_ignore_ascii_case(b),
+        (None, None) => true,
+        _ => false,
+    };
+    let single = motions.next().filter(|first| {
+        motions
+            .clone()
+            .all(|u| same(&u.tool, &first.tool) && same(&u.wobj, &first.wobj))
+    });
+    let pairs = match single {
+        Some(u) => vec![(u.tool.clone(), u.wobj.clone())],
+        None => target.tool_wobj_pairs(),
+    };
     let (tool_name, wobj_name) = match pairs.as_slice() {
         [] => match &opts.default_tool {
             Some(t) => (t.clone(), opts.default_wobj.clone()),
@@ -638,15 +664,16 @@ pub(crate) fn resolve(
             ),
         ));
     }
-    r.tool = Some(tool_name.clone());
-    r.wobj = Some(wobj_name.clone().unwrap_or_else(|| "wobj0".into()));
-    let tool = frames.tool(&tool_name).map_err(|e| (Status::Failed, e))?;
+    let tool = frames.tool(&tool_name);
+    let wobj = frames.wobj(wobj_name.as_deref());
+    r.tool = Some(tool_name);
+    r.wobj = Some(wobj_name.unwrap_or_else(|| "wobj0".into()));
+    let tool = tool.map_err(|e| (Status::Failed, e))?;
     // Work-object frames are in the world; the robot's base may sit elsewhere in it.
-    let wobj = opts.base_frame.inverse().compose(
-        &frames
-            .wobj(wobj_name.as_deref())
-            .map_err(|e| (Status::Failed, e))?,
-    );
+    let wobj = opts
+        .base_frame
+        .inverse()
+        .compose(&wobj.map_err(|e| (Status::Failed, e))?);
     let axes = connected_external_axes(target);
     if !axes.is_empty() {
         match opts.external_axes {
@@ -742,21 +769,15 @@ fn write(
         conf_change_warning(comp, t, res, r);
     }
     let robconf = (!keep).then_some([conf.cf1, conf.cf4, conf.cf6, conf.cfx]);
-    let edits = program
-        .set_pose_edits(target, new_t, new_q, robconf)
+    let (edits, read_back) = program
+        .set_pose_edits_read_back(target, new_t, new_q, robconf)
         .map_err(|e| fail(e.to_string()))?;
     // The written numbers as the controller will hold them: the text of the edits (or the
     // untouched original), read back, then rounded to single precision as it stores `num`.
-    let written_value = |num: &rapid::Num| -> f64 {
-        let v = edits
-            .iter()
-            .find(|e| e.span == num.span)
-            .map_or(Some(num.value), |e| e.text.parse::<f64>().ok());
-        v.map_or(f64::NAN, as_controller_num)
-    };
-    let written_t = target.trans.each_ref().map(&written_value);
-    let written_q = target.rot.each_ref().map(&written_value);
-    let written_cf = target.robconf.each_ref().map(&written_value);
+    let written: [f64; 11] = read_back.map(as_controller_num);
+    let written_t = [written[0], written[1], written[2]];
+    let written_q = [written[3], written[4], written[5], written[6]];
+    let written_cf = [written[7], written[8], written[9], written[10]];
     let written_conf = ConfData::new(
         written_cf[0] as i32,
         written_cf[1] as i32,

@@ -22,8 +22,26 @@ use nalgebra::DMatrix;
 pub struct Uncertainty {
     /// Parameter indices (model order) of the rows/columns of `cov`.
     params: Vec<usize>,
-    /// Posterior covariance over `params` (mm², mm·rad, rad²).
-    cov: DMatrix<f64>,
+    /// Posterior covariance over `params` (mm², mm·rad, rad²), row by row (`Σ[a][b]` at
+    /// `a * k + b`).
+    cov_rows: Vec<f64>,
+    /// Its Cholesky factor `Σ = L·Lᵀ`, the lower triangle row by row (`L[b][0..=b]`): then
+    /// `JΣJᵀ = |Lᵀ Jᵀ|²` costs half the full quadratic form and vectorises. `None` when the
+    /// factorisation fails in rounding (the full form is used).
+    chol_rows: Option<Vec<f64>>,
+}
+
+/// Buffers of [`Uncertainty::tcp_sigma_mm`], reused across the targets of one thread.
+#[derive(Default)]
+struct Scratch {
+    params: Vec<f64>,
+    jacobian: Vec<f64>,
+    row: Vec<f64>,
+    tmp: Vec<f64>,
+}
+
+thread_local! {
+    static SCRATCH: std::cell::RefCell<Scratch> = std::cell::RefCell::new(Scratch::default());
 }
 
 /// Prior 1σ used for every parameter without data.
@@ -83,13 +101,46 @@ impl Uncertainty {
         let cov = DMatrix::from_fn(params.len(), params.len(), |r, c| {
             cov_all[(params[r], params[c])]
         });
-        Some(Uncertainty { params, cov })
+        let k = params.len();
+        let cov_rows = (0..k * k).map(|i| cov[(i / k, i % k)]).collect();
+        let chol_rows = cov.cholesky().map(|c| {
+            let l = c.unpack();
+            (0..k)
+                .flat_map(|b| (0..=b).map(move |a| (b, a)))
+                .map(|ij| l[ij])
+                .collect()
+        });
+        Some(Uncertainty {
+            params,
+            cov_rows,
+            chol_rows,
+        })
     }
 
     /// 1σ 3-D position uncertainty (mm) of the TCP `tool` (in the tool0 frame) at joints `q`.
     pub fn tcp_sigma_mm(&self, comp: &Compensator, q: &[f64; 6], tool: &Pose) -> f64 {
+        SCRATCH.with(|s| {
+            let mut s = s.borrow_mut();
+            self.tcp_sigma_mm_with(comp, q, tool, &mut s)
+        })
+    }
+
+    fn tcp_sigma_mm_with(
+        &self,
+        comp: &Compensator,
+        q: &[f64; 6],
+        tool: &Pose,
+        s: &mut Scratch,
+    ) -> f64 {
         let model = comp.model();
-        let mut p = comp.real_parameters().to_vec();
+        let Scratch {
+            params: p,
+            jacobian: j,
+            row,
+            tmp,
+        } = s;
+        p.clear();
+        p.extend_from_slice(comp.real_parameters());
         if let Ok(t) = model.tcp_translation_params() {
             let link = model.flange.link_from_tool0([tool.t.x, tool.t.y, tool.t.z]);
             for k in 0..3 {
@@ -97,19 +148,89 @@ impl Uncertainty {
             }
         }
         let n = model.n_params();
-        let mut j = Vec::new();
-        model.jacobian(&p, q, false, &mut j);
+        model.jacobian(p, q, false, j);
         // σ² = Σ_r J_r Σ J_rᵀ over the three position rows.
         let k = self.params.len();
+        tmp.clear();
+        tmp.resize(k, 0.0);
         let mut var = 0.0;
-        let mut tmp = vec![0.0; k];
         for r in 0..3 {
-            let row: Vec<f64> = self.params.iter().map(|&p| j[r * n + p]).collect();
-            for (a, t) in tmp.iter_mut().enumerate() {
-                *t = (0..k).map(|b| self.cov[(a, b)] * row[b]).sum();
+            let jr = &j[r * n..(r + 1) * n];
+            row.clear();
+            row.extend(self.params.iter().map(|&p| jr[p]));
+            match &self.chol_rows {
+                Some(l) => {
+                    // y = Lᵀ x, accumulated row by row of L; J_r Σ J_rᵀ = |y|².
+                    tmp.fill(0.0);
+                    let mut at = 0;
+                    for (b, &x) in row.iter().enumerate() {
+                        let lb = &l[at..at + b + 1];
+                        at += b + 1;
+                        for (y, &lv) in tmp[..=b].iter_mut().zip(lb) {
+                            *y += lv * x;
+                        }
+                    }
+                    var += tmp.iter().map(|y| y * y).sum::<f64>();
+                }
+                None => {
+                    for (t, c) in tmp.iter_mut().zip(self.cov_rows.chunks_exact(k)) {
+                        *t = c.iter().zip(row.iter()).map(|(c, x)| c * x).sum();
+                    }
+                    var += row.iter().zip(tmp.iter()).map(|(x, y)| x * y).sum::<f64>();
+                }
             }
-            var += row.iter().zip(&tmp).map(|(x, y)| x * y).sum::<f64>();
         }
         var.max(0.0).sqrt()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::calibration::{CalibrationOptions, Data, calibrate};
+    use crate::compensation::{CompensationOptions, ProgramFrame};
+    use crate::simulation::{Simulator, table35_campaign};
+
+    /// The Cholesky form `|Lᵀ Jᵀ|²` gives the full quadratic form `J Σ Jᵀ` to rounding.
+    #[test]
+    fn cholesky_form_equals_the_full_quadratic_form() {
+        let m = crate::robots::irb140();
+        let c = table35_campaign(&m, 30, 1);
+        let cal = calibrate(
+            &m,
+            &Data {
+                joints: &c.joints,
+                measured: &c.measured,
+                sigma: None,
+            },
+            &CalibrationOptions::default(),
+        )
+        .unwrap();
+        let comp = Compensator::new(
+            &m,
+            &cal.params,
+            ProgramFrame::Base,
+            CompensationOptions::default(),
+        )
+        .unwrap();
+        let fast =
+            Uncertainty::from_information(&m, cal.information.as_ref().unwrap(), &Prior::default())
+                .unwrap();
+        assert!(fast.chol_rows.is_some(), "the posterior factorises");
+        let full = Uncertainty {
+            chol_rows: None,
+            ..fast.clone()
+        };
+        let tool = Pose::from_xyz_zyx(nalgebra::Vector3::new(20.0, -10.0, 180.0), 0.1, 0.2, 0.0);
+        let mut worst: f64 = 0.0;
+        for q in Simulator::new(7).random_joints(&m, 200) {
+            let (a, b) = (
+                fast.tcp_sigma_mm(&comp, &q, &tool),
+                full.tcp_sigma_mm(&comp, &q, &tool),
+            );
+            assert!(b > 0.01 && b < 10.0, "σ = {b} mm");
+            worst = worst.max((a - b).abs() / b);
+        }
+        assert!(worst < 1e-12, "relative difference {worst:e}");
     }
 }

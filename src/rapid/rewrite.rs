@@ -147,11 +147,28 @@ fn fixed_by_integers(v: f64, decimals: usize) -> Option<(String, f64)> {
     };
     let rounded = u64::try_from(rounded).ok().filter(|&r| r < 1 << 53)?;
     let (int_part, frac_part) = (rounded / scale, rounded % scale);
-    let mut text = String::with_capacity(24);
+    // Sign, integer digits, '.', up to 9 decimals: at most 1 + 16 + 1 + 9 bytes (< 2^53).
+    let mut buf = [0u8; 32];
+    let mut len = 0;
     if negative && rounded != 0 {
-        text.push('-');
+        buf[0] = b'-';
+        len = 1;
     }
-    text.push_str(&int_part.to_string());
+    let mut int_digits = [0u8; 20];
+    let mut n_int = 0;
+    let mut rest = int_part;
+    loop {
+        int_digits[n_int] = b'0' + (rest % 10) as u8;
+        n_int += 1;
+        rest /= 10;
+        if rest == 0 {
+            break;
+        }
+    }
+    for &d in int_digits[..n_int].iter().rev() {
+        buf[len] = d;
+        len += 1;
+    }
     if frac_part != 0 {
         let mut digits = [b'0'; 9];
         let mut rest = frac_part;
@@ -165,9 +182,12 @@ fn fixed_by_integers(v: f64, decimals: usize) -> Option<(String, f64)> {
                 .rev()
                 .take_while(|&&d| d == b'0')
                 .count();
-        text.push('.');
-        text.extend(digits[..used].iter().map(|&d| char::from(d)));
+        buf[len] = b'.';
+        buf[len + 1..len + 1 + used].copy_from_slice(&digits[..used]);
+        len += 1 + used;
     }
+    // ASCII digits, sign and point only.
+    let text = String::from_utf8_lossy(&buf[..len]).into_owned();
     // Both operands are exact in f64 and the division rounds correctly, so
     // this is what parsing the text gives.
     let magnitude = rounded as f64 / scale as f64;
@@ -232,8 +252,10 @@ pub fn normalize_quaternion(q: [f64; 4], reference: [f64; 4]) -> Option<[f64; 4]
     Some(out)
 }
 
-/// An edit for `num` if `new` differs from it at the written precision.
-fn number_edit(num: &Num, new: f64, decimals: usize) -> Option<Edit> {
+/// An edit for `num` if `new` differs from it at the written precision, and the value the
+/// number's text reads back as afterwards (the edit's text parsed, or the original value when
+/// it keeps its text).
+fn number_edit_read_back(num: &Num, new: f64, decimals: usize) -> (Option<Edit>, f64) {
     let fast = fixed_by_integers(new, decimals)
         // The shortest text reads back as `new` itself.
         .or_else(|| shortest_fixed(new, decimals).map(|text| (text, new)));
@@ -246,7 +268,11 @@ fn number_edit(num: &Num, new: f64, decimals: usize) -> Option<Edit> {
         }
     };
     let half_step = 0.5 * 10f64.powi(-(decimals as i32));
-    ((written - num.value).abs() > half_step).then(|| Edit::new(num.span, text))
+    if (written - num.value).abs() > half_step {
+        (Some(Edit::new(num.span, text)), written)
+    } else {
+        (None, num.value)
+    }
 }
 
 impl Program {
@@ -263,6 +289,20 @@ impl Program {
         rot: [f64; 4],
         robconf: Option<[i32; 4]>,
     ) -> Result<Vec<Edit>, RapidError> {
+        self.set_pose_edits_read_back(target, trans, rot, robconf)
+            .map(|(edits, _)| edits)
+    }
+
+    /// [`Program::set_pose_edits`], and what each number of the target reads back as after
+    /// the edits: `trans`, `rot`, `robconf` in order (the text written, parsed; the original
+    /// value where the text stays).
+    pub(crate) fn set_pose_edits_read_back(
+        &self,
+        target: &RobTarget,
+        trans: [f64; 3],
+        rot: [f64; 4],
+        robconf: Option<[i32; 4]>,
+    ) -> Result<(Vec<Edit>, [f64; 11]), RapidError> {
         let loc = || Box::new(self.location(target.span));
         if target.is_placeholder() {
             return Err(RapidError::Placeholder {
@@ -289,9 +329,16 @@ impl Program {
                 value: 0.0,
             }
         })?;
-        let mut edits = Vec::new();
+        let mut edits = Vec::with_capacity(11);
+        let mut read_back = [0.0; 11];
+        let mut at = 0;
+        let mut push = |edit: (Option<Edit>, f64)| {
+            edits.extend(edit.0);
+            read_back[at] = edit.1;
+            at += 1;
+        };
         for (num, v) in target.trans.iter().zip(trans) {
-            edits.extend(number_edit(num, v, POSITION_DECIMALS));
+            push(number_edit_read_back(num, v, POSITION_DECIMALS));
         }
         // A quaternion component that equals the input's own normalised value at the written
         // precision keeps its text (`0.707107` stays, though |q| ≠ 1 in the last digit).
@@ -299,16 +346,18 @@ impl Program {
         let half_step = 0.5 * 10f64.powi(-(QUATERNION_DECIMALS as i32));
         for (k, (num, v)) in target.rot.iter().zip(q).enumerate() {
             if q_in.is_some_and(|qi| (qi[k] - v).abs() <= half_step) {
+                push((None, num.value));
                 continue;
             }
-            edits.extend(number_edit(num, v, QUATERNION_DECIMALS));
+            push(number_edit_read_back(num, v, QUATERNION_DECIMALS));
         }
-        if let Some(cf) = robconf {
-            for (num, v) in target.robconf.iter().zip(cf) {
-                edits.extend(number_edit(num, f64::from(v), 0));
+        for (k, num) in target.robconf.iter().enumerate() {
+            match robconf {
+                Some(cf) => push(number_edit_read_back(num, f64::from(cf[k]), 0)),
+                None => push((None, num.value)),
             }
         }
-        Ok(edits)
+        Ok((edits, read_back))
     }
 
     /// Applies edits built from this program and returns the new file bytes.
