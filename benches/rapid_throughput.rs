@@ -3,8 +3,10 @@
 //! Inputs: the largest corpus file (if shared/ is found) and a generated
 //! module with 100,000 named robtargets used by MoveL. For each: best of N
 //! runs of `parse` (lex, parse, extract) and of `set_pose_edits` for every
-//! target + `rewrite`, in MB/s, plus bytes allocated per input byte (a
-//! counting global allocator) and the process peak RSS.
+//! target + `rewrite`, in MB/s (median of the runs), plus bytes allocated per
+//! input byte and the peak of live heap bytes (a counting global allocator,
+//! over parse + edits + rewrite) and the process peak RSS. The generated module
+//! is 50 MB (`RAPIDFIX_BENCH_MB` sets another size).
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::path::PathBuf;
@@ -14,18 +16,40 @@ use std::time::Instant;
 use rapidfix::rapid;
 
 struct Counting;
+/// Bytes requested from the allocator (a `realloc` counts its new size: the bytes it may copy).
 static ALLOCATED: AtomicUsize = AtomicUsize::new(0);
+/// Allocation calls (alloc + realloc).
+static CALLS: AtomicUsize = AtomicUsize::new(0);
+/// Bytes live now, and the most live at once since the last reset.
+static LIVE: AtomicUsize = AtomicUsize::new(0);
+static PEAK: AtomicUsize = AtomicUsize::new(0);
+
+fn grow_live(n: usize) {
+    let now = LIVE.fetch_add(n, Ordering::Relaxed) + n;
+    PEAK.fetch_max(now, Ordering::Relaxed);
+}
 
 // SAFETY: forwards to the system allocator unchanged, only counting bytes.
 unsafe impl GlobalAlloc for Counting {
     unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
         ALLOCATED.fetch_add(layout.size(), Ordering::Relaxed);
+        CALLS.fetch_add(1, Ordering::Relaxed);
+        grow_live(layout.size());
         // SAFETY: same contract as the caller's.
         unsafe { System.alloc(layout) }
     }
     unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        LIVE.fetch_sub(layout.size(), Ordering::Relaxed);
         // SAFETY: same contract as the caller's.
         unsafe { System.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        ALLOCATED.fetch_add(new_size, Ordering::Relaxed);
+        CALLS.fetch_add(1, Ordering::Relaxed);
+        grow_live(new_size);
+        LIVE.fetch_sub(layout.size(), Ordering::Relaxed);
+        // SAFETY: same contract as the caller's.
+        unsafe { System.realloc(ptr, layout, new_size) }
     }
 }
 
@@ -58,16 +82,22 @@ fn peak_rss_kb() -> Option<u64> {
 
 fn bench(name: &str, bytes: &[u8], runs: usize) {
     let mb = bytes.len() as f64 / 1e6;
-    let mut best_parse = f64::INFINITY;
-    let mut best_rewrite = f64::INFINITY;
+    let mut times = Vec::new();
     let mut alloc_per_byte = 0.0;
+    let mut calls_per_kb = 0.0;
+    let mut peak_per_byte = 0.0;
     let mut targets = 0;
     for _ in 0..runs {
-        let before = ALLOCATED.load(Ordering::Relaxed);
+        let input = bytes.to_vec();
+        let (before, calls) = (
+            ALLOCATED.load(Ordering::Relaxed),
+            CALLS.load(Ordering::Relaxed),
+        );
+        let base = LIVE.load(Ordering::Relaxed);
+        PEAK.store(base, Ordering::Relaxed);
         let t0 = Instant::now();
-        let (program, _) = rapid::parse_lenient(name, bytes.to_vec());
+        let (program, _) = rapid::parse_lenient(name, input);
         let parse = t0.elapsed().as_secs_f64();
-        alloc_per_byte = (ALLOCATED.load(Ordering::Relaxed) - before) as f64 / bytes.len() as f64;
         targets = program.robtargets().len();
         let t1 = Instant::now();
         let mut edits = Vec::new();
@@ -79,18 +109,37 @@ fn bench(name: &str, bytes: &[u8], runs: usize) {
         }
         let out = program.rewrite(&edits).expect("rewrite");
         let rewrite = t1.elapsed().as_secs_f64();
+        // Everything from the parser's copy of the input to the rewritten bytes.
+        alloc_per_byte = (ALLOCATED.load(Ordering::Relaxed) - before) as f64 / bytes.len() as f64;
+        calls_per_kb =
+            (CALLS.load(Ordering::Relaxed) - calls) as f64 / (bytes.len() as f64 / 1024.0);
+        peak_per_byte = (PEAK.load(Ordering::Relaxed) - base + bytes.len()) as f64
+            / bytes.len() as f64;
         assert!(out.len() >= bytes.len() / 2);
-        best_parse = best_parse.min(parse);
-        best_rewrite = best_rewrite.min(rewrite);
+        drop((program, edits, out));
+        times.push((parse, rewrite));
     }
+    let median = |mut v: Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    let parse = median(times.iter().map(|t| t.0).collect());
+    let rewrite = median(times.iter().map(|t| t.1).collect());
+    let best = times
+        .iter()
+        .map(|t| t.0 + t.1)
+        .fold(f64::INFINITY, f64::min);
     println!(
-        "{name}: {mb:.2} MB, {targets} robtargets | parse {:.1} ms = {:.0} MB/s | edits+rewrite {:.1} ms = {:.0} MB/s | parse+rewrite {:.0} MB/s | allocated {:.1} bytes per input byte",
-        best_parse * 1e3,
-        mb / best_parse,
-        best_rewrite * 1e3,
-        mb / best_rewrite,
-        mb / (best_parse + best_rewrite),
-        alloc_per_byte
+        "{name}: {mb:.2} MB, {targets} robtargets | median of {runs}: parse {:.1} ms = {:.0} MB/s | edits+rewrite {:.1} ms = {:.0} MB/s | parse+rewrite {:.0} MB/s (best {:.0} MB/s) | allocated {:.1} B per input byte ({:.1} allocations per KiB) | peak heap {:.2}× the input (its copy included)",
+        parse * 1e3,
+        mb / parse,
+        rewrite * 1e3,
+        mb / rewrite,
+        mb / (parse + rewrite),
+        mb / best,
+        alloc_per_byte,
+        calls_per_kb,
+        peak_per_byte
     );
 }
 
@@ -119,8 +168,14 @@ fn main() {
         }
         None => println!("skipping corpus file: shared/ not found"),
     }
-    let big = generated(100_000);
-    bench("generated 100,000 targets", &big, 5);
+    // The 50 MB module: about 282,000 named targets (177 bytes each with its move).
+    let mb: f64 = std::env::var("RAPIDFIX_BENCH_MB")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(50.0);
+    let n = (mb * 1e6 / 177.0) as usize;
+    let big = generated(n);
+    bench(&format!("generated {n} targets"), &big, 5);
     if let Some(kb) = peak_rss_kb() {
         println!(
             "peak RSS of the whole benchmark process: {:.1} MB",

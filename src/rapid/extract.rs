@@ -45,6 +45,8 @@ pub(crate) fn build(file: &str, src: Vec<u8>) -> (Program, Vec<RapidError>) {
             }
         });
         problems.append(&mut lexer.problems);
+        // `ENDMODULE` is usually the last significant token: look from the end.
+        b.found.has_endmodule = (0..stream.len()).rev().any(|i| stream.is_kw(i, "endmodule"));
         match bracket {
             Some(p) => problems.push(p),
             None => {
@@ -79,6 +81,7 @@ pub(crate) fn build(file: &str, src: Vec<u8>) -> (Program, Vec<RapidError>) {
         commented,
         declaration_usages: found.declaration_usages,
         links: found.links,
+        has_endmodule: found.has_endmodule,
     };
     (program, errors)
 }
@@ -86,6 +89,8 @@ pub(crate) fn build(file: &str, src: Vec<u8>) -> (Program, Vec<RapidError>) {
 /// What the builder extracts: the data model of the [`Program`].
 #[derive(Default)]
 struct Found {
+    /// An `ENDMODULE` keyword is among the significant tokens.
+    has_endmodule: bool,
     modules: Vec<ModuleHeader>,
     decls: Vec<Declaration>,
     robtargets: Vec<RobTarget>,

@@ -305,9 +305,91 @@ fn find(hay: &[u8], needle: &[u8]) -> Option<usize> {
 
 /// Parses the text of a number token (`1.`, `.5`, `9E+09`) as `f64`.
 pub fn number_value(text: &[u8]) -> Option<f64> {
+    if let Some(v) = exact_small_number(text) {
+        return Some(v);
+    }
     let s = std::str::from_utf8(text).ok()?;
     let v: f64 = s.parse().ok()?;
     v.is_finite().then_some(v)
+}
+
+/// Powers of ten exact in `f64`.
+const EXACT_POW10: [f64; 23] = [
+    1e0, 1e1, 1e2, 1e3, 1e4, 1e5, 1e6, 1e7, 1e8, 1e9, 1e10, 1e11, 1e12, 1e13, 1e14, 1e15, 1e16,
+    1e17, 1e18, 1e19, 1e20, 1e21, 1e22,
+];
+
+/// The common case of [`number_value`] without the general decimal parser (Clinger's fast
+/// path): `digits[.digits][e[±]digits]` whose digits form an integer `m ≤ 2^53` and whose decimal
+/// exponent `k` has `|k| ≤ 22`. Then `m` and `10^|k|` are exact and the one multiplication or
+/// division rounds correctly, which is what parsing the text gives. `None` otherwise.
+fn exact_small_number(t: &[u8]) -> Option<f64> {
+    let mut m: u64 = 0;
+    let mut digits = 0;
+    let mut frac = 0i32;
+    let mut i = 0;
+    while i < t.len() && t[i].is_ascii_digit() {
+        m = m * 10 + u64::from(t[i] - b'0');
+        digits += 1;
+        i += 1;
+        if digits > 18 {
+            return None;
+        }
+    }
+    if i < t.len() && t[i] == b'.' {
+        i += 1;
+        while i < t.len() && t[i].is_ascii_digit() {
+            m = m * 10 + u64::from(t[i] - b'0');
+            digits += 1;
+            frac += 1;
+            i += 1;
+            if digits > 18 {
+                return None;
+            }
+        }
+    }
+    if digits == 0 || m > 1 << 53 {
+        return None;
+    }
+    let mut exp = 0i32;
+    if i < t.len() && (t[i] == b'e' || t[i] == b'E') {
+        i += 1;
+        let negative = match t.get(i) {
+            Some(b'-') => {
+                i += 1;
+                true
+            }
+            Some(b'+') => {
+                i += 1;
+                false
+            }
+            _ => false,
+        };
+        let start = i;
+        while i < t.len() && t[i].is_ascii_digit() {
+            exp = exp * 10 + i32::from(t[i] - b'0');
+            i += 1;
+            if i - start > 3 {
+                return None;
+            }
+        }
+        if i == start {
+            return None;
+        }
+        if negative {
+            exp = -exp;
+        }
+    }
+    if i != t.len() {
+        return None;
+    }
+    let k = exp - frac;
+    let v = m as f64;
+    match k {
+        0..=22 => Some(v * EXACT_POW10[k as usize]),
+        -22..=-1 => Some(v / EXACT_POW10[(-k) as usize]),
+        _ => None,
+    }
 }
 
 /// Byte offset → (line, column) conversion, built once per file.
@@ -426,6 +508,38 @@ mod tests {
             assert!(number_value(n).is_some(), "{:?}", n);
         }
         assert_eq!(number_value(b"245E-2"), Some(2.45));
+        // The fast path gives exactly what the decimal parser gives.
+        let mut rng_state = 0x9e3779b97f4a7c15u64;
+        let mut next = || {
+            rng_state ^= rng_state << 13;
+            rng_state ^= rng_state >> 7;
+            rng_state ^= rng_state << 17;
+            rng_state
+        };
+        let mut fast = 0;
+        for _ in 0..200_000 {
+            let r = next();
+            let int = r % 100_000;
+            let decimals = (r >> 20) % 12;
+            let frac = (r >> 24) % 10u64.pow(decimals as u32);
+            let mut text = if decimals == 0 {
+                format!("{int}")
+            } else {
+                format!("{int}.{frac:0w$}", w = decimals as usize)
+            };
+            if (r >> 60) & 1 == 1 {
+                text += &format!("E{}{}", if (r >> 61) & 1 == 1 { "-" } else { "+" }, (r >> 8) % 30);
+            }
+            let want: f64 = text.parse().unwrap();
+            if exact_small_number(text.as_bytes()).is_some() {
+                fast += 1;
+            }
+            assert_eq!(number_value(text.as_bytes()), Some(want), "{text}");
+        }
+        assert!(fast > 150_000, "the fast path takes most: {fast}");
+        for t in ["9007199254740993", "1e23", "0.1e-22", "1.e5", ".5e1", "123456789012345678901"] {
+            assert_eq!(number_value(t.as_bytes()), t.parse().ok(), "{t}");
+        }
     }
 
     #[test]

@@ -100,9 +100,13 @@ fn lines(src: &[u8]) -> impl Iterator<Item = (usize, usize, usize)> + '_ {
 
 /// The first mark in `src` (anywhere, in case it was moved), if any.
 pub fn find(src: &[u8]) -> Option<Mark> {
+    // A mark is a comment line: skip the lines without `!` before decoding any text.
     lines(src).find_map(|(a, b, _)| {
-        let line = String::from_utf8_lossy(&src[a..b]);
-        Mark::parse(&line)
+        let bytes = &src[a..b];
+        if !bytes.contains(&b'!') {
+            return None;
+        }
+        Mark::parse(&String::from_utf8_lossy(bytes))
     })
 }
 

@@ -84,11 +84,8 @@ pub fn read_module(path: &Path) -> Result<Program, RapidError> {
 /// An error unless `program` holds a module (`MODULE name … ENDMODULE`): random bytes, an empty
 /// file or a CSV parse as a program with 0 targets, and must not be taken for one.
 pub fn check_module(program: &Program) -> Result<(), RapidError> {
-    let src = program.source();
-    let endmodule = program.tokens().iter().any(|t| {
-        t.kind == TokenKind::Ident && t.span.slice(src).eq_ignore_ascii_case(b"ENDMODULE")
-    });
-    if program.modules().is_empty() || !endmodule {
+    // Found while parsing (no second lexing of the whole file).
+    if program.modules().is_empty() || !program.has_endmodule {
         return Err(RapidError::NotAModule {
             path: program.file().into(),
         });

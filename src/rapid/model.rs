@@ -526,6 +526,8 @@ pub struct Program {
     pub(crate) declaration_usages: Vec<(usize, Usage)>,
     /// Whole-value assignments and arrays initialised from names.
     pub(crate) links: Vec<DataLink>,
+    /// An `ENDMODULE` keyword is in the code (outside comments and strings).
+    pub(crate) has_endmodule: bool,
 }
 
 impl Program {

@@ -187,7 +187,9 @@ fn fixed_by_integers(v: f64, decimals: usize) -> Option<(String, f64)> {
         len += 1 + used;
     }
     // ASCII digits, sign and point only.
-    let text = String::from_utf8_lossy(&buf[..len]).into_owned();
+    let text = std::str::from_utf8(&buf[..len])
+        .map(str::to_owned)
+        .unwrap_or_default();
     // Both operands are exact in f64 and the division rounds correctly, so
     // this is what parsing the text gives.
     let magnitude = rounded as f64 / scale as f64;
