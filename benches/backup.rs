@@ -88,13 +88,18 @@ fn generate(root: &Path, mb: f64) -> (usize, usize) {
     (bytes, n)
 }
 
+/// The `rapidfix` of this build, or `RAPIDFIX_BENCH_BIN` (another build, for before/after).
+fn binary() -> String {
+    std::env::var("RAPIDFIX_BENCH_BIN").unwrap_or_else(|_| env!("CARGO_BIN_EXE_rapidfix").into())
+}
+
 /// Runs `rapidfix ARGS` in `dir`: wall seconds and peak RSS (KiB) when `/usr/bin/time` exists.
 fn run(dir: &Path, args: &[&str]) -> (f64, Option<u64>) {
-    let bin = env!("CARGO_BIN_EXE_rapidfix");
+    let bin = binary();
     let timed = Path::new("/usr/bin/time").exists();
     let mut cmd = if timed {
         let mut c = Command::new("/usr/bin/time");
-        c.args(["-f", "maxrss_kb=%M", bin]);
+        c.args(["-f", "maxrss_kb=%M", &bin]);
         c
     } else {
         Command::new(bin)
@@ -137,7 +142,7 @@ fn main() {
         t.elapsed().as_secs_f64()
     );
     let (code, _) = (
-        Command::new(env!("CARGO_BIN_EXE_rapidfix"))
+        Command::new(binary())
             .current_dir(&tmp)
             .args(["calibrate", "-o", "cal.json"])
             .output()
@@ -165,7 +170,9 @@ fn main() {
             ],
         ),
     ];
-    println!("| command | wall (s), median of 3 | runs (s) | peak RSS (MB) | peak RSS / module bytes |");
+    println!(
+        "| command | wall (s), median of 3 | runs (s) | peak RSS (MB) | peak RSS / module bytes |"
+    );
     println!("|---|---:|---|---:|---:|");
     for (label, args) in &cases {
         let mut runs = Vec::new();

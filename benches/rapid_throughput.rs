@@ -113,8 +113,8 @@ fn bench(name: &str, bytes: &[u8], runs: usize) {
         alloc_per_byte = (ALLOCATED.load(Ordering::Relaxed) - before) as f64 / bytes.len() as f64;
         calls_per_kb =
             (CALLS.load(Ordering::Relaxed) - calls) as f64 / (bytes.len() as f64 / 1024.0);
-        peak_per_byte = (PEAK.load(Ordering::Relaxed) - base + bytes.len()) as f64
-            / bytes.len() as f64;
+        peak_per_byte =
+            (PEAK.load(Ordering::Relaxed) - base + bytes.len()) as f64 / bytes.len() as f64;
         assert!(out.len() >= bytes.len() / 2);
         drop((program, edits, out));
         times.push((parse, rewrite));

@@ -805,11 +805,6 @@ fn write(
 fn conf_change_warning(comp: &Compensator, t: &Resolved, res: &Compensated, r: &mut TargetReport) {
     let (a, b) = (t.conf, res.conf);
     let changed = [(0usize, a.cf1, b.cf1), (3, a.cf4, b.cf4), (5, a.cf6, b.cf6)];
-    let moved: Vec<String> = changed
-        .iter()
-        .filter(|(_, x, y)| x != y)
-        .map(|(j, _, _)| format!("axis {} at {:.3}°", j + 1, res.joints[*j].to_degrees()))
-        .collect();
     // Did the programmed confdata fit the uncompensated target on the nominal robot at all?
     let fitted = comp
         .controller_joints_exact(&t.desired, &t.spec, &t.conf)
@@ -828,6 +823,11 @@ fn conf_change_warning(comp: &Compensator, t: &Resolved, res: &Compensated, r: &
     if fitted && near_border {
         return;
     }
+    let moved: Vec<String> = changed
+        .iter()
+        .filter(|(_, x, y)| x != y)
+        .map(|(j, _, _)| format!("axis {} at {:.3}°", j + 1, res.joints[*j].to_degrees()))
+        .collect();
     r.warnings.push(format!(
         "confdata written as [{},{},{},{}] (programmed [{},{},{},{}]): {why} ({}); check the move on the robot (ConfL/ConfJ)",
         b.cf1,

@@ -46,7 +46,9 @@ pub(crate) fn build(file: &str, src: Vec<u8>) -> (Program, Vec<RapidError>) {
         });
         problems.append(&mut lexer.problems);
         // `ENDMODULE` is usually the last significant token: look from the end.
-        b.found.has_endmodule = (0..stream.len()).rev().any(|i| stream.is_kw(i, "endmodule"));
+        b.found.has_endmodule = (0..stream.len())
+            .rev()
+            .any(|i| stream.is_kw(i, "endmodule"));
         match bracket {
             Some(p) => problems.push(p),
             None => {

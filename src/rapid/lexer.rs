@@ -528,7 +528,11 @@ mod tests {
                 format!("{int}.{frac:0w$}", w = decimals as usize)
             };
             if (r >> 60) & 1 == 1 {
-                text += &format!("E{}{}", if (r >> 61) & 1 == 1 { "-" } else { "+" }, (r >> 8) % 30);
+                text += &format!(
+                    "E{}{}",
+                    if (r >> 61) & 1 == 1 { "-" } else { "+" },
+                    (r >> 8) % 30
+                );
             }
             let want: f64 = text.parse().unwrap();
             if exact_small_number(text.as_bytes()).is_some() {
@@ -537,7 +541,14 @@ mod tests {
             assert_eq!(number_value(text.as_bytes()), Some(want), "{text}");
         }
         assert!(fast > 150_000, "the fast path takes most: {fast}");
-        for t in ["9007199254740993", "1e23", "0.1e-22", "1.e5", ".5e1", "123456789012345678901"] {
+        for t in [
+            "9007199254740993",
+            "1e23",
+            "0.1e-22",
+            "1.e5",
+            ".5e1",
+            "123456789012345678901",
+        ] {
             assert_eq!(number_value(t.as_bytes()), t.parse().ok(), "{t}");
         }
     }
