@@ -51,10 +51,10 @@ pub fn link(programs: &mut [Program]) -> LinkReport {
     // with each of the others (quadratic) nor copied into every set.
     let mut pool = UsagePool::default();
     // Usages each declaration receives from outside its own literals.
-    let mut incoming: HashMap<Node, Vec<u32>> = HashMap::new();
+    let mut incoming: HashMap<Node, Vec<u32>, NodeHash> = HashMap::default();
     // Usages each declaration has (its literals' own, plus incoming), for propagation.
-    let mut has: HashMap<Node, IdSet> = HashMap::new();
-    let mut edges: HashMap<Node, Vec<Node>> = HashMap::new();
+    let mut has: HashMap<Node, IdSet, NodeHash> = HashMap::default();
+    let mut edges: HashMap<Node, Vec<Node>, NodeHash> = HashMap::default();
     for (m, p) in programs.iter().enumerate() {
         for t in p.robtargets() {
             if let Some(d) = t.declaration {
@@ -99,7 +99,7 @@ pub fn link(programs: &mut [Program]) -> LinkReport {
     }
     // Propagate along the edges to a fixed point.
     let mut queue: VecDeque<Node> = has.keys().copied().collect();
-    let mut queued: HashSet<Node> = queue.iter().copied().collect();
+    let mut queued: HashSet<Node, NodeHash> = queue.iter().copied().collect();
     while let Some(a) = queue.pop_front() {
         queued.remove(&a);
         let Some(targets) = edges.get(&a) else {
@@ -194,19 +194,56 @@ impl UsagePool {
     }
 }
 
-/// Usage ids in the order they arrived, without repeats.
+/// Usage ids in the order they arrived, without repeats. Most declarations receive one or two
+/// usages: those are found by a scan; the hash set is built only past a few.
 #[derive(Default)]
 struct IdSet {
     order: Vec<u32>,
-    set: HashSet<u32>,
+    set: Option<HashSet<u32, NodeHash>>,
 }
 
 impl IdSet {
     fn insert(&mut self, id: u32) -> bool {
-        let new = self.set.insert(id);
+        let new = match &mut self.set {
+            Some(set) => set.insert(id),
+            None if self.order.len() < 16 => !self.order.contains(&id),
+            None => {
+                let mut set: HashSet<u32, NodeHash> = self.order.iter().copied().collect();
+                let new = set.insert(id);
+                self.set = Some(set);
+                new
+            }
+        };
         if new {
             self.order.push(id);
         }
         new
     }
 }
+
+/// A multiply-rotate hash (FxHash) for the integer keys of [`link`]'s maps: declaration
+/// nodes and usage ids come from this process, so no hash flooding to defend against.
+#[derive(Default, Clone, Copy)]
+struct Fx(u64);
+
+impl std::hash::Hasher for Fx {
+    fn finish(&self) -> u64 {
+        self.0
+    }
+    fn write(&mut self, bytes: &[u8]) {
+        for &b in bytes {
+            self.write_u64(u64::from(b));
+        }
+    }
+    fn write_u32(&mut self, v: u32) {
+        self.write_u64(u64::from(v));
+    }
+    fn write_usize(&mut self, v: usize) {
+        self.write_u64(v as u64);
+    }
+    fn write_u64(&mut self, v: u64) {
+        self.0 = (self.0.rotate_left(5) ^ v).wrapping_mul(0x51_7c_c1_b7_27_22_0a_95);
+    }
+}
+
+type NodeHash = std::hash::BuildHasherDefault<Fx>;
