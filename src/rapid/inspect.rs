@@ -248,17 +248,20 @@ pub fn table(program: &Program) -> String {
             *w = (*w).max(c.chars().count());
         }
     }
-    let mut out = String::new();
-    let line = |cells: Vec<&str>, out: &mut String| {
-        let mut l = String::new();
+    let mut out = String::with_capacity(rows.len() * 96 + 256);
+    // One row: the first seven cells padded to their column, the last as it is, the line
+    // without trailing blanks (written straight into `out`, no string per cell).
+    let line = |cells: &[&str], out: &mut String| {
+        let start = out.len();
         for (k, c) in cells.iter().enumerate() {
+            out.push_str(c);
             if k < 7 {
-                l.push_str(&format!("{c:<w$}  ", w = widths[k]));
-            } else {
-                l.push_str(c);
+                let pad = widths[k].saturating_sub(c.chars().count()) + 2;
+                out.extend(std::iter::repeat_n(' ', pad));
             }
         }
-        out.push_str(l.trim_end());
+        let kept = out[start..].trim_end().len();
+        out.truncate(start + kept);
         out.push('\n');
     };
     out.push_str(&format!(
@@ -269,9 +272,9 @@ pub fn table(program: &Program) -> String {
         program.tools().len(),
         program.wobjs().len()
     ));
-    line(header.to_vec(), &mut out);
+    line(&header, &mut out);
     for r in &rows {
-        line(r.iter().map(String::as_str).collect(), &mut out);
+        line(&r.each_ref().map(String::as_str), &mut out);
     }
     if !program.commented_robtargets().is_empty() {
         out.push_str(&format!(

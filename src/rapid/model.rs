@@ -329,6 +329,24 @@ impl RobTarget {
     /// Distinct (tool, wobj) pairs of the motion usages, in first-use order;
     /// a `None` wobj means `wobj0`.
     pub fn tool_wobj_pairs(&self) -> Vec<(Option<String>, Option<String>)> {
+        // Usually every move uses one pair: say so without lowercasing every name.
+        let same = |a: &Option<String>, b: &Option<String>| match (a, b) {
+            (Some(a), Some(b)) => a.eq_ignore_ascii_case(b),
+            (None, None) => true,
+            _ => false,
+        };
+        let mut motions = self.usages.iter().filter(|u| u.role.is_motion());
+        match motions.next() {
+            None => return Vec::new(),
+            Some(first)
+                if motions
+                    .clone()
+                    .all(|u| same(&u.tool, &first.tool) && same(&u.wobj, &first.wobj)) =>
+            {
+                return vec![(first.tool.clone(), first.wobj.clone())];
+            }
+            Some(_) => {}
+        }
         let mut pairs: Vec<(Option<String>, Option<String>)> = Vec::new();
         for u in self.usages.iter().filter(|u| u.role.is_motion()) {
             let key = (
