@@ -151,32 +151,50 @@ impl Uncertainty {
         model.jacobian(p, q, false, j);
         // σ² = Σ_r J_r Σ J_rᵀ over the three position rows.
         let k = self.params.len();
-        tmp.clear();
-        tmp.resize(k, 0.0);
-        let mut var = 0.0;
+        row.clear();
         for r in 0..3 {
             let jr = &j[r * n..(r + 1) * n];
-            row.clear();
             row.extend(self.params.iter().map(|&p| jr[p]));
-            match &self.chol_rows {
-                Some(l) => {
-                    // y = Lᵀ x, accumulated row by row of L; J_r Σ J_rᵀ = |y|².
-                    tmp.fill(0.0);
-                    let mut at = 0;
-                    for (b, &x) in row.iter().enumerate() {
-                        let lb = &l[at..at + b + 1];
-                        at += b + 1;
-                        for (y, &lv) in tmp[..=b].iter_mut().zip(lb) {
-                            *y += lv * x;
-                        }
+        }
+        let mut var = 0.0;
+        match &self.chol_rows {
+            Some(l) => {
+                // y_r = Lᵀ x_r for the three rows at once, accumulated row by row of L (each
+                // element in the order of b); J_r Σ J_rᵀ = |y_r|².
+                tmp.clear();
+                tmp.resize(3 * k, 0.0);
+                let (y0, rest) = tmp.split_at_mut(k);
+                let (y1, y2) = rest.split_at_mut(k);
+                let (x0, rest) = row.split_at(k);
+                let (x1, x2) = rest.split_at(k);
+                let mut at = 0;
+                for b in 0..k {
+                    let lb = &l[at..at + b + 1];
+                    at += b + 1;
+                    let (a0, a1, a2) = (x0[b], x1[b], x2[b]);
+                    for (((v0, v1), v2), &lv) in y0[..=b]
+                        .iter_mut()
+                        .zip(y1[..=b].iter_mut())
+                        .zip(y2[..=b].iter_mut())
+                        .zip(lb)
+                    {
+                        *v0 += lv * a0;
+                        *v1 += lv * a1;
+                        *v2 += lv * a2;
                     }
-                    var += tmp.iter().map(|y| y * y).sum::<f64>();
                 }
-                None => {
+                for y in [&*y0, &*y1, &*y2] {
+                    var += y.iter().map(|y| y * y).sum::<f64>();
+                }
+            }
+            None => {
+                tmp.clear();
+                tmp.resize(k, 0.0);
+                for x in row.chunks_exact(k) {
                     for (t, c) in tmp.iter_mut().zip(self.cov_rows.chunks_exact(k)) {
-                        *t = c.iter().zip(row.iter()).map(|(c, x)| c * x).sum();
+                        *t = c.iter().zip(x.iter()).map(|(c, x)| c * x).sum();
                     }
-                    var += row.iter().zip(tmp.iter()).map(|(x, y)| x * y).sum::<f64>();
+                    var += x.iter().zip(tmp.iter()).map(|(x, y)| x * y).sum::<f64>();
                 }
             }
         }
