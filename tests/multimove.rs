@@ -611,3 +611,34 @@ fn a_killed_tree_write_leaves_no_dir_and_the_next_run_cleans_up() {
         common::tree(&root).len()
     );
 }
+
+/// The modules of a task are read several at a time; the error reported is the first in file
+/// order, whatever the number of threads.
+#[test]
+fn the_first_bad_module_in_file_order_is_reported_with_any_thread_count() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("task");
+    std::fs::create_dir_all(&dir).unwrap();
+    std::fs::write(dir.join("a_good.mod"), "MODULE a\nENDMODULE\n").unwrap();
+    std::fs::write(dir.join("b_bad.mod"), "MODULE b\n  CONST robtarget p:=[[1,2,3],[1,0,0,0],[0,0,0,0],[9E9,9E9,9E9,9E9,9E9,9E9];\nENDMODULE\n").unwrap();
+    std::fs::write(dir.join("c_bad.mod"), "not a module at all\n").unwrap();
+    for threads in ["1", "2", "4"] {
+        for cmd in [
+            vec!["targets", "task"],
+            vec!["check", "task", "--robot", "irb140"],
+        ] {
+            let (code, _, err) = common::out(
+                common::rapidfix()
+                    .current_dir(tmp.path())
+                    .env("RAYON_NUM_THREADS", threads)
+                    .args(&cmd),
+            );
+            assert_eq!(code, 1, "{cmd:?}: {err}");
+            assert!(
+                err.contains("b_bad.mod:2:"),
+                "{threads} threads, {cmd:?}: {err}"
+            );
+            assert!(!err.contains("c_bad.mod"), "{err}");
+        }
+    }
+}

@@ -81,6 +81,16 @@ pub fn read_module(path: &Path) -> Result<Program, RapidError> {
     Ok(program)
 }
 
+/// Reads the modules of one task ([`read_module`] each), several at a time on the current rayon
+/// pool; the programs come back in `paths` order, and an error is the first in that order
+/// (so the outcome does not depend on the number of threads).
+pub fn read_modules(paths: &[std::path::PathBuf]) -> Result<Vec<Program>, RapidError> {
+    use rayon::prelude::*;
+    let results: Vec<Result<Program, RapidError>> =
+        paths.par_iter().map(|p| read_module(p)).collect();
+    results.into_iter().collect()
+}
+
 /// An error unless `program` holds a module (`MODULE name … ENDMODULE`): random bytes, an empty
 /// file or a CSV parse as a program with 0 targets, and must not be taken for one.
 pub fn check_module(program: &Program) -> Result<(), RapidError> {

@@ -193,10 +193,8 @@ pub fn run(a: &CheckArgs) -> Result<u8> {
             opts.moving_base = placement.moving_base;
         }
         // One task: moves in any module reach targets declared in another.
-        let mut modules = Vec::new();
-        for p in task.modules.iter().chain(&a.with) {
-            modules.push(rapid::read_module(p)?);
-        }
+        let paths: Vec<PathBuf> = task.modules.iter().chain(&a.with).cloned().collect();
+        let mut modules = rapid::read_modules(&paths)?;
         rapid::task::link(&mut modules);
         for k in 0..task.modules.len() {
             // Frames are looked up in the module first, then the task's modules in order: the

@@ -146,9 +146,9 @@ pub fn run(a: &CompensateArgs) -> Result<u8> {
             None => backup::TaskPlacement::default(),
         };
         let opts = program_options(a, &placement);
-        let mut modules = Vec::new();
-        for p in task.modules.iter().chain(&a.with) {
-            let m = rapid::read_module(p)?;
+        let paths: Vec<PathBuf> = task.modules.iter().chain(&a.with).cloned().collect();
+        let mut modules = pool.install(|| rapid::read_modules(&paths))?;
+        for (p, m) in paths.iter().zip(&modules) {
             if let Some(mark) = rapid::mark::find(m.source()) {
                 bail!(
                     "{}: already compensated by rapidfix {} from \"{}\"; compensating it again would correct the targets twice: compensate the original tree instead",
@@ -157,7 +157,6 @@ pub fn run(a: &CompensateArgs) -> Result<u8> {
                     mark.original
                 );
             }
-            modules.push(m);
         }
         rapid::task::link(&mut modules);
         // Frames are looked up in the module first, then in the task's modules in order: the
