@@ -612,8 +612,8 @@ fn a_killed_tree_write_leaves_no_dir_and_the_next_run_cleans_up() {
     );
 }
 
-/// The modules of a task are read several at a time; the error reported is the first in file
-/// order, whatever the number of threads.
+/// The error reported for a task with several bad modules is the first in file order, whatever
+/// the number of threads.
 #[test]
 fn the_first_bad_module_in_file_order_is_reported_with_any_thread_count() {
     let tmp = tempfile::tempdir().unwrap();

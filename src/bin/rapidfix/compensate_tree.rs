@@ -147,7 +147,7 @@ pub fn run(a: &CompensateArgs) -> Result<u8> {
         };
         let opts = program_options(a, &placement);
         let paths: Vec<PathBuf> = task.modules.iter().chain(&a.with).cloned().collect();
-        let mut modules = pool.install(|| rapid::read_modules(&paths))?;
+        let mut modules = rapid::read_modules(&paths)?;
         for (p, m) in paths.iter().zip(&modules) {
             if let Some(mark) = rapid::mark::find(m.source()) {
                 bail!(

@@ -71,27 +71,24 @@ pub fn run(args: &TargetsArgs) -> anyhow::Result<()> {
     let mut headers = Vec::new();
     let mut summary = String::new();
     for task in &tasks {
-        // Several modules at a time; the first error in file order is the one reported.
-        let read: Vec<anyhow::Result<rapid::Program>> = {
-            use rayon::prelude::*;
-            task.modules
-                .par_iter()
-                .map(|path| {
-                    let bytes = std::fs::read(path)
-                        .with_context(|| format!("cannot read {}", path.display()))?;
-                    if bytes.iter().all(u8::is_ascii_whitespace) {
-                        bail!(
-                            "{}: the file is empty: nothing to inspect (pass a RAPID module)",
-                            path.display()
-                        );
-                    }
-                    let program = rapid::parse(&path.display().to_string(), bytes)?;
-                    rapid::check_module(&program)?;
-                    Ok(program)
-                })
-                .collect()
-        };
-        let mut modules = read.into_iter().collect::<anyhow::Result<Vec<_>>>()?;
+        // In file order: the first bad module is the one reported.
+        let read = task
+            .modules
+            .iter()
+            .map(|path| -> anyhow::Result<rapid::Program> {
+                let bytes = std::fs::read(path)
+                    .with_context(|| format!("cannot read {}", path.display()))?;
+                if bytes.iter().all(u8::is_ascii_whitespace) {
+                    bail!(
+                        "{}: the file is empty: nothing to inspect (pass a RAPID module)",
+                        path.display()
+                    );
+                }
+                let program = rapid::parse(&path.display().to_string(), bytes)?;
+                rapid::check_module(&program)?;
+                Ok(program)
+            });
+        let mut modules = read.collect::<anyhow::Result<Vec<_>>>()?;
         rapid::task::link(&mut modules);
         let several = tasks.len() > 1 || task.folder != "files";
         if several {
