@@ -339,16 +339,7 @@ fn a_backup_tree_compensates_with_a_simulated_irb120_and_never_half_writes() {
         common::tree(&dir("irb120_topsy_BACKUP_2024-08-08")),
         common::tree(&tmp.path().join("out")),
     );
-    assert_eq!(before.len(), after.len());
-    let changed: Vec<String> = before
-        .iter()
-        .zip(&after)
-        .filter(|(x, y)| {
-            assert_eq!(x.0, y.0);
-            x.1 != y.1
-        })
-        .map(|(x, _)| x.0.display().to_string())
-        .collect();
+    let changed = common::changed_files(&before, &after);
     assert_eq!(
         changed,
         [

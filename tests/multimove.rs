@@ -328,15 +328,7 @@ fn a_multimove_backup_compensates_each_task_with_its_own_calibration() {
     assert!(out.contains("task TASK3 (T_WATCH)"), "{out}");
     assert!(out.contains("(2 modules changed)"), "{out}");
     let (before, after) = (common::tree(&root), common::tree(&tmp.path().join("out")));
-    let changed: Vec<String> = before
-        .iter()
-        .zip(&after)
-        .filter(|(x, y)| {
-            assert_eq!(x.0, y.0);
-            x.1 != y.1
-        })
-        .map(|(x, _)| x.0.display().to_string())
-        .collect();
+    let changed = common::changed_files(&before, &after);
     assert_eq!(
         changed,
         [
@@ -376,12 +368,7 @@ fn a_multimove_backup_compensates_each_task_with_its_own_calibration() {
         "{out}"
     );
     let after = common::tree(&tmp.path().join("out2"));
-    let changed: Vec<String> = before
-        .iter()
-        .zip(&after)
-        .filter(|(x, y)| x.1 != y.1)
-        .map(|(x, _)| x.0.display().to_string())
-        .collect();
+    let changed = common::changed_files(&before, &after);
     assert_eq!(changed, ["RAPID/TASK2/PROGMOD/Cell.mod"]);
 
     // One module of the backup: its task picks the calibration.

@@ -65,3 +65,19 @@ pub fn tree(root: &std::path::Path) -> Vec<(PathBuf, Vec<u8>)> {
     out.sort();
     out
 }
+
+/// The relative paths whose bytes differ between two [`tree`]s of the same files (asserting
+/// that they hold the same paths).
+pub fn changed_files(before: &[(PathBuf, Vec<u8>)], after: &[(PathBuf, Vec<u8>)]) -> Vec<String> {
+    assert_eq!(
+        before.iter().map(|x| &x.0).collect::<Vec<_>>(),
+        after.iter().map(|x| &x.0).collect::<Vec<_>>(),
+        "the same files"
+    );
+    before
+        .iter()
+        .zip(after)
+        .filter(|(x, y)| x.1 != y.1)
+        .map(|(x, _)| x.0.display().to_string())
+        .collect()
+}
