@@ -32,6 +32,29 @@ use serde_json::{Value, json};
 /// Standard gravity, m/s².
 pub const GRAVITY_M_PER_S2: f64 = 9.80665;
 
+/// The heaviest payload taken, kg: the largest industrial robots carry about 2.3 t (ABB's
+/// largest, the IRB 8700, 800 kg). Beyond it the number is a typing or unit error.
+pub const MAX_PAYLOAD_KG: f64 = 2500.0;
+
+/// The farthest centre of gravity from tool0 taken, mm (10 m: beyond any robot's reach).
+pub const MAX_COG_MM: f64 = 10_000.0;
+
+/// Why a payload is not one (mass beyond [`MAX_PAYLOAD_KG`], cog beyond [`MAX_COG_MM`]), if so.
+pub fn implausible_payload(mass_kg: f64, cog_mm: [f64; 3]) -> Option<String> {
+    if mass_kg > MAX_PAYLOAD_KG {
+        return Some(format!(
+            "mass {mass_kg} kg is more than any robot carries ({MAX_PAYLOAD_KG} kg); is the unit kg?"
+        ));
+    }
+    let r = cog_mm.iter().map(|v| v * v).sum::<f64>().sqrt();
+    if r > MAX_COG_MM {
+        return Some(format!(
+            "centre of gravity {r:.0} mm from tool0 is beyond any robot's reach ({MAX_COG_MM} mm); is the unit mm?"
+        ));
+    }
+    None
+}
+
 /// A payload carried by the flange: mass (kg) and centre of gravity (mm, tool0 coordinates),
 /// as RAPID's `loaddata` mass and cog.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
@@ -70,6 +93,9 @@ impl Payload {
                 "mass {} kg is negative; give the payload's mass in kg (0 for none)",
                 v[0]
             ));
+        }
+        if let Some(why) = implausible_payload(v[0], [v[1], v[2], v[3]]) {
+            return Err(why);
         }
         Ok(Payload {
             mass_kg: v[0],
@@ -1349,4 +1375,23 @@ pub fn write_into(doc: &mut Value, fit: &ComplianceFit, payload_note: &str) {
 /// Stiffness `1/c` (N·m/rad) and its standard deviation `σ_c / c²` of a coefficient.
 pub fn stiffness(c: f64, sigma: Option<f64>) -> (f64, Option<f64>) {
     (1.0 / c, sigma.map(|s| s / (c * c)))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn payloads_beyond_any_robot_are_refused_with_the_unit_named() {
+        assert!(Payload::parse("5,0,0,120").is_ok());
+        assert!(Payload::parse("2500,0,0,0").is_ok(), "the limit itself");
+        let e = Payload::parse("1e300,0,0,0").unwrap_err();
+        assert!(e.contains("is the unit kg"), "{e}");
+        let e = Payload::parse("5,0,0,12000").unwrap_err();
+        assert!(
+            e.contains("12000 mm") && e.contains("is the unit mm"),
+            "{e}"
+        );
+        assert_eq!(implausible_payload(2500.0, [0.0, 6000.0, 8000.0]), None);
+    }
 }

@@ -670,3 +670,15 @@ fn cli_calibrates_compliance_and_compensates_with_each_tools_payload() {
         assert_eq!(code, 2, "{args:?}: {err}");
     }
 }
+
+/// `--payload` beyond any robot (kg/mm mix-ups) is a usage error naming the flag.
+#[test]
+fn an_implausible_payload_flag_exits_2() {
+    let (code, _, err) =
+        common::out(common::rapidfix().args(["compensate", "x.mod", "--payload", "100000,0,0,0"]));
+    assert_eq!(code, 2, "{err}");
+    assert!(
+        err.contains("--payload") && err.contains("is the unit kg"),
+        "{err}"
+    );
+}

@@ -352,6 +352,9 @@ pub fn resolve_payload(
                         "tool '{name}' ({at}) loaddata has a non-finite mass or cog"
                     ));
                 }
+                if let Some(why) = crate::compliance::implausible_payload(mass, cog) {
+                    return Err(format!("tool '{name}' ({at}) loaddata: {why}"));
+                }
                 // −1 (RAPID's "not set"), 0 on a real tool, or any other negative mass.
                 if mass <= 0.0 {
                     return Ok((
