@@ -308,6 +308,16 @@ pub struct AbsoluteAccuracy {
     pub signs: Vec<AbsAccSign>,
 }
 
+impl Backup {
+    /// The tasks that drive a robot ([`TaskDrive::Robot`]), in folder order.
+    pub fn robot_tasks(&self) -> Vec<&Task> {
+        self.tasks
+            .iter()
+            .filter(|t| matches!(t.drive, Some(TaskDrive::Robot { .. })))
+            .collect()
+    }
+}
+
 impl AbsoluteAccuracy {
     /// True when any sign says it is active.
     pub fn active(&self) -> bool {
@@ -1094,12 +1104,7 @@ pub fn calibration_for(
     if let Some(b) = backup
         && b.robots.len() > 1
     {
-        let tasks: Vec<String> = b
-            .tasks
-            .iter()
-            .filter(|t| matches!(t.drive, Some(TaskDrive::Robot { .. })))
-            .map(Task::label)
-            .collect();
+        let tasks: Vec<String> = b.robot_tasks().into_iter().map(Task::label).collect();
         return Err(format!(
             "--calibration {}: backup {} is a MultiMove system of {} robots: give each task its own robot's calibration as --calibration TASK=FILE (its motion tasks: {})",
             specs[bare].path.display(),
@@ -1109,28 +1114,6 @@ pub fn calibration_for(
         ));
     }
     Ok(Ok(bare))
-}
-
-/// Refused when the backup's robot is another preset than `calibration_robot` (naming both)
-/// for any task that drives a robot, unless `force_robot`. Returns the notes.
-pub fn robot_verdict(
-    b: &Backup,
-    calibration_robot: &str,
-    force_robot: bool,
-) -> Result<Vec<String>, String> {
-    let mut notes = Vec::new();
-    if b.robots.is_empty() {
-        notes.push(format!(
-            "backup {}: MOC.cfg names no robot: the calibration's robot ({calibration_robot}) is not checked",
-            b.root.display()
-        ));
-    }
-    for t in &b.tasks {
-        if matches!(t.drive, Some(TaskDrive::Robot { .. })) {
-            notes.extend(task_placement(b, t, calibration_robot, force_robot)?.notes);
-        }
-    }
-    Ok(notes)
 }
 
 /// The RAPID files of a task folder (`PROGMOD/`, `SYSMOD/`, or the folder's own module files).

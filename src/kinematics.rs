@@ -325,6 +325,36 @@ struct OpFrame {
     rotation: bool,
 }
 
+/// Adds the Jacobian columns of the ops (their parameter indices `params`, in chain order, with
+/// their `frames`) for the TCP at `tcp` into `out` (row-major, row length `stride`): a rotation
+/// gives `axis × (tcp − origin)` (and the axis in the orientation rows), a translation its axis.
+fn add_columns(
+    params: impl Iterator<Item = usize>,
+    frames: &[OpFrame],
+    tcp: &Pose,
+    orientation: bool,
+    out: &mut [f64],
+    stride: usize,
+) {
+    for (c, f) in params.zip(frames) {
+        if f.rotation {
+            let d = f.axis_world.cross(&(tcp.t - f.origin));
+            for r in 0..3 {
+                out[r * stride + c] += d[r];
+            }
+            if orientation {
+                for r in 0..3 {
+                    out[(3 + r) * stride + c] += f.axis_world[r];
+                }
+            }
+        } else {
+            for r in 0..3 {
+                out[r * stride + c] += f.axis_world[r];
+            }
+        }
+    }
+}
+
 impl Model {
     /// Number of parameters.
     pub fn n_params(&self) -> usize {
@@ -430,24 +460,14 @@ impl Model {
         out.clear();
         out.resize(rows * n, 0.0);
         let tcp = self.op_frames(params, q, frames);
-        for (op, f) in self.ops().zip(frames.iter()) {
-            let c = op.param;
-            if f.rotation {
-                let d = f.axis_world.cross(&(tcp.t - f.origin));
-                for r in 0..3 {
-                    out[r * n + c] += d[r];
-                }
-                if orientation {
-                    for r in 0..3 {
-                        out[(3 + r) * n + c] += f.axis_world[r];
-                    }
-                }
-            } else {
-                for r in 0..3 {
-                    out[r * n + c] += f.axis_world[r];
-                }
-            }
-        }
+        add_columns(
+            self.ops().map(|op| op.param),
+            frames,
+            &tcp,
+            orientation,
+            out,
+            n,
+        );
         tcp
     }
 
@@ -829,24 +849,14 @@ impl PreparedChain {
             });
             Self::apply(&mut tcp, op, q, qsc);
         }
-        for (op, f) in self.ops.iter().zip(frames.iter()) {
-            let c = op.param;
-            if f.rotation {
-                let d = f.axis_world.cross(&(tcp.t - f.origin));
-                for r in 0..3 {
-                    out[r * n + c] += d[r];
-                }
-                if orientation {
-                    for r in 0..3 {
-                        out[(3 + r) * n + c] += f.axis_world[r];
-                    }
-                }
-            } else {
-                for r in 0..3 {
-                    out[r * n + c] += f.axis_world[r];
-                }
-            }
-        }
+        add_columns(
+            self.ops.iter().map(|op| op.param),
+            frames,
+            &tcp,
+            orientation,
+            out,
+            n,
+        );
         tcp
     }
 }

@@ -78,7 +78,7 @@ pub enum ExternalAxes {
 }
 
 /// An external-axis value at or above this (9E9 and its spellings) means "not connected".
-pub const EXTAX_NOT_CONNECTED: f64 = 8.99e9;
+const EXTAX_NOT_CONNECTED: f64 = 8.99e9;
 
 /// The connected external axes of a target, as `"a = 1200"` items.
 pub fn connected_external_axes(target: &RobTarget) -> Vec<String> {

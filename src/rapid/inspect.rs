@@ -317,11 +317,7 @@ pub fn summary_line(program: &Program) -> String {
     wobjs.sort_unstable();
     let eax = targets
         .iter()
-        .filter(|t| {
-            t.extax
-                .iter()
-                .any(|n| n.value.abs() < crate::compensation::program::EXTAX_NOT_CONNECTED)
-        })
+        .filter(|t| !crate::compensation::program::connected_external_axes(t).is_empty())
         .count();
     let changed = targets.iter().filter(|t| !t.changes.is_empty()).count();
     let list = |v: &[&str]| {

@@ -161,19 +161,26 @@ fn default_output(input: &Path) -> PathBuf {
 
 /// What a controller backup says against compensating task `task` with a calibration of
 /// `robot` (refusals as errors, notes printed): the robot's base frame and whether it moves.
+/// With `absolute_accuracy` false the backup's Absolute Accuracy verdict is taken as given
+/// (a tree asks it once, not once per task).
 pub(crate) fn backup_verdict(
     a: &CompensateArgs,
     b: &rapidfix::backup::Backup,
     task: &rapidfix::backup::Task,
     robot: &str,
+    absolute_accuracy: bool,
 ) -> Result<rapidfix::backup::TaskPlacement> {
-    let placement = rapidfix::backup::check_calibration_fits(
-        b,
-        task,
-        robot,
-        a.placement.ignore_absolute_accuracy,
-        a.placement.force_robot,
-    )
+    let placement = if absolute_accuracy {
+        rapidfix::backup::check_calibration_fits(
+            b,
+            task,
+            robot,
+            a.placement.ignore_absolute_accuracy,
+            a.placement.force_robot,
+        )
+    } else {
+        rapidfix::backup::task_placement(b, task, robot, a.placement.force_robot)
+    }
     .map_err(anyhow::Error::msg)?;
     for n in &placement.notes {
         eprintln!("rapidfix: note: {n}");
@@ -346,16 +353,12 @@ pub fn run(a: &CompensateArgs) -> Result<u8> {
     let calibration = model_file::CalibrationFile::load(&cal_path)?;
     let model = calibration.model.clone();
     let placement = match (&backup, task) {
-        (Some(b), Some(t)) => backup_verdict(a, b, t, &model.name)?,
+        (Some(b), Some(t)) => backup_verdict(a, b, t, &model.name, true)?,
         (Some(b), None) => {
             // A HOME module, or one outside the task folders: the one robot's task.
-            let robot_tasks: Vec<&rapidfix::backup::Task> = b
-                .tasks
-                .iter()
-                .filter(|t| matches!(t.drive, Some(rapidfix::backup::TaskDrive::Robot { .. })))
-                .collect();
+            let robot_tasks = b.robot_tasks();
             match robot_tasks.as_slice() {
-                [t] => backup_verdict(a, b, t, &model.name)?,
+                [t] => backup_verdict(a, b, t, &model.name, true)?,
                 _ => bail!(
                     "{}: lies in backup {} but in none of its tasks, and the backup has {} robot tasks: which robot runs it is not known; compensate it outside the backup with --base-frame as needed",
                     a.program.display(),

@@ -114,6 +114,8 @@ pub fn run(a: &CompensateArgs) -> Result<u8> {
     // context; a task without a calibration is left alone (its files are copied).
     let mut results: Vec<(PathBuf, rapid::Program, ProgramReport, usize)> = Vec::new();
     let mut left_alone: Vec<String> = Vec::new();
+    // Backups whose Absolute Accuracy verdict was given (once each, not per task).
+    let mut aa_asked: Vec<PathBuf> = Vec::new();
     for task in &tasks {
         let b = backup::backup_of(task, &backups);
         let i = match backup::calibration_for(task, b, &specs)
@@ -142,7 +144,11 @@ pub fn run(a: &CompensateArgs) -> Result<u8> {
         }
         let l = loaded[i].as_ref().expect("loaded above");
         let placement = match b {
-            Some(b) => backup_verdict(a, b, task, &l.robot)?,
+            Some(b) => {
+                let first = !aa_asked.contains(&b.root);
+                aa_asked.push(b.root.clone());
+                backup_verdict(a, b, task, &l.robot, first)?
+            }
             None => backup::TaskPlacement::default(),
         };
         let opts = program_options(a, &placement);
