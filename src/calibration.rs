@@ -187,6 +187,9 @@ pub struct TableRow {
     pub termination: Option<Termination>,
     /// Residual statistics against the measurements after LM, mm (when run).
     pub residual: Option<ErrorStats>,
+    /// Null directions the run's steps left out ([`TABLE_NULL_REL_TOL`]; when run): the
+    /// exact redundancies of the unreduced model, 0 for the reduced one.
+    pub null_directions_ignored: Option<usize>,
 }
 
 /// The result of a calibration.
@@ -602,6 +605,15 @@ fn fit_tool_and_registration(
 /// less than a relative 1e-9 over 3 accepted iterations.
 pub const TABLE_STALL: (usize, f64) = (3, 1e-9);
 
+/// Null-direction threshold of the identifiability table's Levenberg-Marquardt runs
+/// ([`LmOptions::null_rel_tol`]): their steps leave out the singular directions of the scaled
+/// Jacobian with `σ_i < 1e-10 · σ_max`. The unreduced models' exact redundancies sit at
+/// `σ_max/σ_i ≈ 1e13–1e15` (rounding of a zero), the kept models at k ≈ 1e1–1e2 and the
+/// poorly-determined-but-not-redundant ones well below 1e10: without it those runs creep
+/// along a curved valley of first-order-redundant parameters (px5/theta5, pz5/alpha5) to the
+/// iteration limit, their figures an artefact of where the limit stops them.
+pub const TABLE_NULL_REL_TOL: f64 = 1e-10;
+
 /// Runs the whole calibration on position, full-pose and/or multi-reflector data.
 ///
 /// With orientations the model must carry the tool orientation
@@ -1000,15 +1012,17 @@ pub fn calibrate_poses(
             .collect();
         let last = i + 1 == analysis.steps.len();
         let set = if last { analysis.free.clone() } else { set };
-        // The table's runs before the last creep along their null space (exact redundancies)
-        // while the fit no longer changes: they stop when the cost stalls (TABLE_STALL), not
-        // at the iteration limit; the reduced model's run is the result and converges.
+        // The table's runs before the last have exact redundancies: their steps leave out
+        // the null directions (TABLE_NULL_REL_TOL) and they converge in a few iterations, with
+        // the stall test (TABLE_STALL) as a safety stop; the reduced model's run is the result
+        // and runs with the options as given.
         let lm = if last {
             Some(levenberg_marquardt_pose(&problem, &start, &set, &opts.lm))
         } else if opts.table_lm {
             let table_opts = LmOptions {
                 stall_window: TABLE_STALL.0,
                 stall_rel_tol: TABLE_STALL.1,
+                null_rel_tol: TABLE_NULL_REL_TOL,
                 ..opts.lm
             };
             Some(levenberg_marquardt_pose(
@@ -1027,6 +1041,7 @@ pub fn calibrate_poses(
             lm_iterations: lm.as_ref().map(|r| r.iterations),
             termination: lm.as_ref().map(|r| r.termination),
             residual: lm.as_ref().map(|r| r.final_error()),
+            null_directions_ignored: lm.as_ref().map(|r| r.null_directions),
         });
         if i == 0 && opts.table_lm {
             full = lm.clone();

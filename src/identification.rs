@@ -83,6 +83,12 @@ pub struct LmOptions {
     pub stall_window: usize,
     /// Relative cost decrease of the stall test.
     pub stall_rel_tol: f64,
+    /// Null directions: on the QR path, singular directions of the column-scaled Jacobian
+    /// with `σ_i < null_rel_tol · σ_max` are left out of the step (the step is the damped
+    /// least-squares step within the span of the other right singular vectors), so a model
+    /// with exact redundancies converges instead of creeping along its null space; 0 = off
+    /// (every step uses every direction). [`LmResult::null_directions`] counts them.
+    pub null_rel_tol: f64,
 }
 
 impl Default for LmOptions {
@@ -97,6 +103,7 @@ impl Default for LmOptions {
             std_dev: true,
             stall_window: 0,
             stall_rel_tol: 1e-9,
+            null_rel_tol: 0.0,
         }
     }
 }
@@ -148,6 +155,9 @@ pub struct LmResult {
     /// Standard deviation of each free parameter from the covariance `s²(JᵀJ)⁻¹` (mm or rad),
     /// in the order of `free`. `None` when JᵀJ is singular to working precision.
     pub std_dev: Option<Vec<f64>>,
+    /// The most null directions any step left out ([`LmOptions::null_rel_tol`]); 0 when off
+    /// or when the scaled Jacobian had none.
+    pub null_directions: usize,
 }
 
 impl LmResult {
@@ -714,6 +724,87 @@ fn solve_augmented_qr(js: &DMatrix<f64>, b: &DVector<f64>, damp: &[f64]) -> Opti
     r.solve_upper_triangular(&rhs.rows(0, nf).into_owned())
 }
 
+/// The null directions of a Levenberg-Marquardt run ([`LmOptions::null_rel_tol`]), found once
+/// at the start: the steps stay in the span of the other right singular vectors of the
+/// column-scaled Jacobian there, a fixed subspace of the free parameters (in their own units).
+///
+/// They are judged at the start, where the identifiability analysis judged the redundancies:
+/// some are exact only there (px5/theta5 and pz5/alpha5 of the IRB 140 at the nominal
+/// angles), and a step off the start turns them into directions of condition ≈ 1e4–1e5 along
+/// which the run would creep again.
+struct NullProjection {
+    /// Basis of the kept directions in original units, nf × kept: `S₀·V_k` (S₀ the start's
+    /// column scales), rows of null columns zero.
+    basis: DMatrix<f64>,
+    /// Directions left out.
+    dropped: usize,
+}
+
+impl NullProjection {
+    /// From the start's scaled `R` (columns scaled by `scale`, the inverse column norms);
+    /// `None` when no direction is null (the ordinary step applies).
+    fn new(r: &DMatrix<f64>, scale: &[f64], tol: f64) -> Option<Self> {
+        let nf = r.ncols();
+        // A column that is rounding noise (a parameter without effect) looks like a full
+        // direction once scaled to unit norm: null when its norm is below tol × the largest.
+        let max_norm = scale.iter().fold(0.0f64, |a, &s| a.max(1.0 / s));
+        let null_col: Vec<bool> = scale.iter().map(|&s| 1.0 / s < tol * max_norm).collect();
+        let mut rz = r.clone();
+        for (c, &z) in null_col.iter().enumerate() {
+            if z {
+                rz.column_mut(c).fill(0.0);
+            }
+        }
+        let svd = rz.svd(false, true);
+        let vt = svd.v_t?;
+        let s = &svd.singular_values;
+        let max = s.iter().fold(0.0f64, |a, &b| a.max(b));
+        let keep: Vec<usize> = (0..s.len()).filter(|&i| s[i] >= tol * max).collect();
+        if keep.len() == nf || keep.is_empty() {
+            return None;
+        }
+        Some(NullProjection {
+            basis: DMatrix::from_fn(nf, keep.len(), |row, j| {
+                if null_col[row] {
+                    0.0
+                } else {
+                    vt[(keep[j], row)] * scale[row]
+                }
+            }),
+            dropped: nf - keep.len(),
+        })
+    }
+
+    /// The damped step in scaled variables (`Δs = S⁻¹·basis·y`) restricted to the kept
+    /// directions: `min ‖R_s Δs − c‖² + ‖diag(damp)·Δs‖²` over `y`, by QR.
+    fn solve(
+        &self,
+        r: &DMatrix<f64>,
+        c: &DVector<f64>,
+        scale: &[f64],
+        damp: &[f64],
+    ) -> Option<DVector<f64>> {
+        let (nf, k) = self.basis.shape();
+        let w = DMatrix::from_fn(nf, k, |row, j| self.basis[(row, j)] / scale[row]);
+        let rw = r * &w;
+        let mut a = DMatrix::zeros(2 * nf, k);
+        a.view_mut((0, 0), (nf, k)).copy_from(&rw);
+        for (row, d) in damp.iter().enumerate() {
+            for j in 0..k {
+                a[(nf + row, j)] = d * w[(row, j)];
+            }
+        }
+        let mut rhs = DVector::zeros(2 * nf);
+        rhs.rows_mut(0, nf).copy_from(c);
+        let qr = a.qr();
+        qr.q_tr_mul(&mut rhs);
+        let y = qr
+            .r()
+            .solve_upper_triangular(&rhs.rows(0, k).into_owned())?;
+        Some(w * y)
+    }
+}
+
 /// Runs Levenberg-Marquardt from `start` over the parameters listed in `free`.
 pub fn levenberg_marquardt(
     problem: &Problem<'_>,
@@ -772,6 +863,7 @@ pub fn levenberg_marquardt_pose(
     // The normal equations at the current parameters, when no step was accepted after them
     // (the standard deviations need them at the end).
     let mut g_final: Option<DMatrix<f64>> = None;
+    let mut projection: Option<NullProjection> = None;
     while iterations < opts.max_iterations {
         let (g, jtb_raw, pre_reduced) =
             problem.normal_equations_and_reduced(&params, free, prev_qr, qsc);
@@ -796,20 +888,16 @@ pub fn levenberg_marquardt_pose(
                 }
             })
             .collect();
-        let use_cholesky = match opts.solver {
-            StepSolver::Cholesky => true,
-            StepSolver::Auto => {
-                let ev = gram_s.clone().symmetric_eigenvalues();
-                let (max, min) = (ev.max(), ev.min());
-                min > 0.0 && (max / min).sqrt() < 100.0
-            }
-            StepSolver::Qr => false,
-        };
-        let (gram, jtb) = if use_cholesky {
-            (Some(gram_s), Some(jtb_s))
-        } else {
-            (None, None)
-        };
+        let use_cholesky = projection.is_none()
+            && match opts.solver {
+                StepSolver::Cholesky => true,
+                StepSolver::Auto => {
+                    let ev = gram_s.clone().symmetric_eigenvalues();
+                    let (max, min) = (ev.max(), ev.min());
+                    min > 0.0 && (max / min).sqrt() < 100.0
+                }
+                StepSolver::Qr => false,
+            };
         // For the QR path, reduce the tall system once (streaming): ‖JsΔ − b‖ = ‖RΔ − Qᵀb‖ +
         // const, and R(J·S) = R(J)·S, so each damping trial only factorises [R; √μ·D].
         let mut qr_system: Option<(DMatrix<f64>, DVector<f64>)> = pre_reduced.map(|(mut r, c)| {
@@ -818,7 +906,6 @@ pub fn levenberg_marquardt_pose(
             }
             (r, c)
         });
-        prev_qr = !use_cholesky;
         let reduce = |qr_system: &mut Option<(DMatrix<f64>, DVector<f64>)>| {
             if qr_system.is_none() {
                 let (mut r, c) = problem.reduced_system(&params, free);
@@ -831,6 +918,20 @@ pub fn levenberg_marquardt_pose(
         if !use_cholesky {
             reduce(&mut qr_system);
         }
+        // The null directions, judged once at the start (NullProjection).
+        if iterations == 0 && opts.null_rel_tol > 0.0 && projection.is_none() {
+            reduce(&mut qr_system);
+            if let Some((r, _)) = &qr_system {
+                projection = NullProjection::new(r, &scale, opts.null_rel_tol);
+            }
+        }
+        let use_cholesky = use_cholesky && projection.is_none();
+        prev_qr = !use_cholesky;
+        let (gram, jtb) = if use_cholesky {
+            (Some(gram_s), Some(jtb_s))
+        } else {
+            (None, None)
+        };
         let mut accepted = false;
         while mu < 1e16 {
             let step_s = match (&gram, &jtb) {
@@ -853,9 +954,10 @@ pub fn levenberg_marquardt_pose(
                 _ => {
                     reduce(&mut qr_system);
                     let damp: Vec<f64> = dscaled.iter().map(|d| (mu * d).sqrt()).collect();
-                    qr_system
-                        .as_ref()
-                        .and_then(|(r, c)| solve_augmented_qr(r, c, &damp))
+                    qr_system.as_ref().and_then(|(r, c)| match &projection {
+                        Some(p) => p.solve(r, c, &scale, &damp),
+                        None => solve_augmented_qr(r, c, &damp),
+                    })
                 }
             };
             let Some(step_s) = step_s else {
@@ -916,7 +1018,7 @@ pub fn levenberg_marquardt_pose(
             break;
         }
     }
-    finish(
+    let mut out = finish(
         problem,
         params,
         free,
@@ -926,7 +1028,9 @@ pub fn levenberg_marquardt_pose(
         res,
         opts.std_dev,
         g_final,
-    )
+    );
+    out.null_directions = projection.map_or(0, |p| p.dropped);
+    out
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -955,6 +1059,7 @@ fn finish(
         residuals: residuals.0,
         orientation_residuals: residuals.1,
         std_dev,
+        null_directions: 0,
     }
 }
 

@@ -34,10 +34,11 @@ pub fn identifiability_table(cal: &Calibration) -> String {
             .lm_iterations
             .map(|i| i.to_string())
             .unwrap_or_else(|| "-".into());
-        let term = r
-            .termination
-            .map(|t| t.to_string())
-            .unwrap_or_else(|| "-".into());
+        let term = match (r.termination, r.null_directions_ignored) {
+            (Some(t), Some(n)) if n > 0 => format!("{t}, {n} null dir."),
+            (Some(t), _) => t.to_string(),
+            _ => "-".into(),
+        };
         let (mean, max) = r
             .residual
             .map(|e| (format!("{:.4}", e.mean_mm), format!("{:.4}", e.max_mm)))
@@ -52,6 +53,17 @@ pub fn identifiability_table(cal: &Calibration) -> String {
             mean,
             max,
             r.removed.as_deref().unwrap_or("—")
+        );
+    }
+    if cal
+        .table
+        .iter()
+        .any(|r| r.null_directions_ignored.is_some_and(|n| n > 0))
+    {
+        let _ = writeln!(
+            s,
+            "N null dir.: the run's steps ignored N null directions of the scaled Jacobian (singular values below {:e} of the largest: exact redundancies)",
+            crate::calibration::TABLE_NULL_REL_TOL
         );
     }
     if !cal.analysis.no_effect.is_empty() {
