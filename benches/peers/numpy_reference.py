@@ -14,7 +14,13 @@ file (`rapidfix model show irb140 > model.json`), and runs, with numpy only:
      equations), stopping when the cost falls by less than 1e-10 (relative) or the predicted
      decrease is below rounding;
   4. with --table: LM at every removal step (the Table 4.1 runs, QR of the augmented system,
-     50-iteration limit), as `rapidfix calibrate` does by default.
+     50-iteration limit), as `rapidfix calibrate` does by default. As rapidfix's
+     (calibration::TABLE_NULL_REL_TOL), these runs find their null directions once at the
+     start -- singular values of the unit-norm-scaled R below NULL_REL_TOL of the largest,
+     and columns whose norm is below NULL_REL_TOL of the largest -- and every step stays in the
+     span of the other right singular vectors (a fixed subspace of the free parameters), so
+     they converge instead of creeping along the exact redundancies; the stall test (relative
+     cost decrease < 1e-9 over 3 accepted iterations) stays as a safety stop.
 It is not a port: the chain is evaluated for all poses at once (arrays m x 3 x 3), the
 Jacobian is formed as one m x 3 x n array, and LAPACK does QR/SVD/Cholesky.
 
@@ -26,6 +32,8 @@ import argparse, json, sys, time
 import numpy as np
 
 AXIS = {"x": 0, "y": 1, "z": 2}
+NULL_REL_TOL = 1e-10  # rapidfix calibration::TABLE_NULL_REL_TOL
+STALL = (3, 1e-9)  # rapidfix calibration::TABLE_STALL
 ROT_COLS = {0: (1, 2), 1: (2, 0), 2: (0, 1)}  # Rx, Ry, Rz rotate these column pairs
 
 
@@ -107,34 +115,51 @@ def analyse(J, names, ops, k_max=100.0, tie=0.02):
 
 
 def lm(ops, p0, q, meas, rg, tg, free, qr=False, max_it=50, mu=1e-3, lam=10.0):
+    """LM from p0; returns (params, residuals, iterations, termination, null directions)."""
     p = p0.copy()
+    nulls = lambda bs: 0 if bs is None else len(free) - bs.shape[1]
 
     def res(pp):
         return meas - (chain(ops, pp, q)[0] @ rg.T + tg)
 
     e = res(p)
     cost = (e * e).sum()
+    costs = [cost]
     it, why = 0, "iteration limit"
+    nf = len(free)
+    basis = None  # kept directions (original units), fixed at the start (qr / table runs)
     while it < max_it:
         _, J = chain(ops, p, q, jac=True)
         Jf = np.einsum("ij,mjn->min", rg, J[:, :, free]).reshape(-1, len(free))
         b = e.reshape(-1)
-        sc = 1.0 / np.linalg.norm(Jf, axis=0)
+        norms = np.linalg.norm(Jf, axis=0)
+        sc = 1.0 / np.where(norms > 0, norms, 1.0)
         Js = Jf * sc
         if qr:
             Q, Rr = np.linalg.qr(Js)
             c = Q.T @ b
+            if it == 0:
+                null_col = norms < NULL_REL_TOL * norms.max()
+                _, sv, vt = np.linalg.svd(Rr * ~null_col)
+                keep = sv >= NULL_REL_TOL * sv.max()
+                if 0 < keep.sum() < nf:
+                    basis = np.where(null_col[:, None], 0.0, vt[keep].T * sc[:, None])
+            W = None if basis is None else basis / sc[:, None]
         else:
             G, g = Js.T @ Js, Js.T @ b
         accepted = False
         while mu < 1e16:
-            if qr:
+            if qr and W is not None:
+                A = np.vstack([Rr @ W, (np.sqrt(mu) * sc)[:, None] * W])
+                y = np.linalg.lstsq(A, np.concatenate([c, np.zeros(nf)]), rcond=None)[0]
+                step = W @ y
+            elif qr:
                 A = np.vstack([Rr, np.diag(np.sqrt(mu) * sc)])
                 step = np.linalg.lstsq(A, np.concatenate([c, np.zeros(len(free))]), rcond=None)[0]
             else:
                 step = np.linalg.solve(G + mu * np.diag(sc * sc), g)
                 if abs(step @ g) <= 1e-13 * cost:
-                    return p, e, it, "converged"
+                    return p, e, it, "converged", nulls(basis)
             trial = p.copy()
             trial[free] += step * sc
             et = res(trial)
@@ -143,14 +168,19 @@ def lm(ops, p0, q, meas, rg, tg, free, qr=False, max_it=50, mu=1e-3, lam=10.0):
                 rel = (cost - ct) / cost
                 p, e, cost, it, mu, accepted = trial, et, ct, it + 1, mu / lam, True
                 if rel < 1e-10:
-                    return p, e, it, "converged"
+                    return p, e, it, "converged", nulls(basis)
+                if qr and len(costs) >= STALL[0]:
+                    old = costs[-STALL[0]]
+                    if old - ct < STALL[1] * old:
+                        return p, e, it, "stalled", nulls(basis)
+                costs.append(ct)
                 break
             if np.linalg.norm(step) < 1e-12 or abs(ct - cost) <= 1e-15 * cost:
-                return p, e, it, "converged"
+                return p, e, it, "converged", nulls(basis)
             mu *= lam
         if not accepted:
-            return p, e, it, "no improvement possible"
-    return p, e, it, why
+            return p, e, it, "no improvement possible", nulls(basis)
+    return p, e, it, why, nulls(basis)
 
 
 def main():
@@ -159,6 +189,8 @@ def main():
     ap.add_argument("--model", required=True, help="model JSON (rapidfix model show irb140)")
     ap.add_argument("--table", action="store_true", help="also LM at every removal step")
     ap.add_argument("--compare", help="rapidfix calibrate --json summary of the same file")
+    ap.add_argument("--compare-table", help="rapidfix's calibration file (-o) of the same run: "
+                    "its removal_steps against the --table runs")
     a = ap.parse_args()
     t0 = time.perf_counter()
     names, nominal, ops = load_model(a.model)
@@ -172,18 +204,20 @@ def main():
     if a.table:
         for i in range(len(removed)):
             s = [c for c in range(len(names)) if c not in removed[:i]]
-            _, e, it, why = lm(ops, nominal, q, meas, rg, tg, s, qr=True)
+            _, e, it, why, nn = lm(ops, nominal, q, meas, rg, tg, s, qr=True)
             d = np.linalg.norm(e, axis=1)
-            table.append((len(s), it, why, d.mean(), d.max()))
+            table.append((len(s), it, why, nn, d.mean(), d.max(),
+                          sorted(names[c] for c in removed[:i])))
     t_tab = time.perf_counter()
-    p, e, it, why = lm(ops, nominal, q, meas, rg, tg, sorted(free))
+    p, e, it, why, _ = lm(ops, nominal, q, meas, rg, tg, sorted(free))
     d = np.linalg.norm(e, axis=1)
     t_end = time.perf_counter()
     rm = sorted(names[c] for c in removed)
     print(f"numpy reference: {len(q)} poses, {len(names)} parameters -> {len(free)} (k = {k:.4g})")
     print(f"  removed (in order): {', '.join(names[c] for c in removed)}")
-    for n_p, i, w, mean, mx in table:
-        print(f"  table {n_p:2d} params: LM {i:2d} it ({w}), mean {mean:.9f} mm, max {mx:.9f} mm")
+    for n_p, i, w, nn, mean, mx, _ in table:
+        print(f"  table {n_p:2d} params: LM {i:2d} it ({w}, {nn} null dir.), "
+              f"mean {mean:.9f} mm, max {mx:.9f} mm")
     print(f"  reduced LM: {it} iterations ({why}); residual mean {d.mean():.9f} mm, "
           f"max {d.max():.9f} mm, rms {np.sqrt((d * d).mean()):.9f} mm")
     print(f"  time: read {t_read - t0:.3f} s, registration + analysis {t_an - t_read:.3f} s, "
@@ -198,6 +232,28 @@ def main():
               f"{s['residual_after_mm']['mean_mm']:.9f} mm, max {s['residual_after_mm']['max_mm']:.9f} mm")
         print(f"  same removed set: {'yes' if same else 'NO'}; |Δ mean| {dm:.1e} mm, |Δ max| {dx:.1e} mm")
         if not same or dm > 1e-6 or dx > 1e-6:
+            sys.exit(1)
+    if a.compare_table and table:
+        steps = json.load(open(a.compare_table))["removal_steps"]
+        worst, bad = 0.0, False
+        for k, ((n_p, i, w, nn, mean, mx, gone), st) in enumerate(zip(table, steps)):
+            r = st["residual"]
+            if sorted(x["removed"] for x in steps[:k]) != gone:
+                # Exactly redundant parameters removed in another order (decided by rounding
+                # in both): the rows are fits of different parameter sets.
+                print(f"  table {n_p:2d}: another parameter set in rapidfix (removal order), "
+                      f"mean {r['mean_mm']:.9f}, max {r['max_mm']:.9f} mm; not compared")
+                continue
+            dm, dx = abs(r["mean_mm"] - mean), abs(r["max_mm"] - mx)
+            worst = max(worst, dm, dx)
+            same = n_p == st["n_params"] and nn == st.get("null_directions_ignored")
+            bad |= not same or dm > 1e-6 or dx > 1e-6
+            print(f"  table {n_p:2d}: rapidfix {st['lm_iterations']:2d} it ({st['termination']}, "
+                  f"{st.get('null_directions_ignored')} null dir.), mean {r['mean_mm']:.9f}, "
+                  f"max {r['max_mm']:.9f} mm; |Δ| {max(dm, dx):.1e} mm")
+        print(f"  table rows agree (null directions, mean/max to 1e-6 mm): "
+              f"{'no' if bad else 'yes'} (largest |Δ| {worst:.1e} mm)")
+        if bad:
             sys.exit(1)
 
 

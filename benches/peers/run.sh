@@ -7,7 +7,8 @@
 # roboticstoolbox-python, generates the measurement files with rapidfix itself, runs every
 # command REPS times interleaved (rapidfix, peer, rapidfix, peer, ...) with single-threaded BLAS
 # and one rayon thread, and prints medians of the whole commands, the ratios, the load, and the
-# numpy reference's check against rapidfix (same removed set, residuals to 1e-6 mm).
+# numpy reference's check against rapidfix (same removed set, residuals to 1e-6 mm, and the
+# table runs: same null directions ignored, residuals to 1e-6 mm where the parameter sets agree).
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 VENV=${VENV:-target/peers-venv}
@@ -63,7 +64,7 @@ echo
 echo "## Check: the numpy reference against rapidfix (same CSV)"
 for n in 1k 10k; do
     $B calibrate --measurements "$W/m$n.csv" -o "$W/c$n.json" --force --json > "$W/s$n.json"
-    $REF "$W/m$n.csv" --table --compare "$W/s$n.json" || echo "MISMATCH on $n"
+    $REF "$W/m$n.csv" --table --compare "$W/s$n.json" --compare-table "$W/c$n.json" || echo "MISMATCH on $n"
 done
 
 echo
