@@ -1004,36 +1004,52 @@ pub fn calibrate_poses(
     let mut full = None;
     let mut reduced = None;
     let all: Vec<usize> = candidates.clone();
-    for (i, step) in analysis.steps.iter().enumerate() {
-        let set: Vec<usize> = all
-            .iter()
-            .copied()
-            .filter(|p| !analysis.removed[..i.min(analysis.removed.len())].contains(p))
-            .collect();
-        let last = i + 1 == analysis.steps.len();
-        let set = if last { analysis.free.clone() } else { set };
-        // The table's runs before the last have exact redundancies: their steps leave out
-        // the null directions (TABLE_NULL_REL_TOL) and they converge in a few iterations, with
-        // the stall test (TABLE_STALL) as a safety stop; the reduced model's run is the result
-        // and runs with the options as given.
-        let lm = if last {
-            Some(levenberg_marquardt_pose(&problem, &start, &set, &opts.lm))
-        } else if opts.table_lm {
-            let table_opts = LmOptions {
-                stall_window: TABLE_STALL.0,
-                stall_rel_tol: TABLE_STALL.1,
-                null_rel_tol: TABLE_NULL_REL_TOL,
-                ..opts.lm
-            };
-            Some(levenberg_marquardt_pose(
-                &problem,
-                &start,
-                &set,
-                &table_opts,
-            ))
-        } else {
-            None
-        };
+    // The runs are independent: in parallel on rayon's pool (each one's numbers do not depend
+    // on the thread count; the rows keep their order).
+    let n_steps = analysis.steps.len();
+    let runs: Vec<Option<LmResult>> = {
+        use rayon::prelude::*;
+        (0..n_steps)
+            .into_par_iter()
+            .map(|i| {
+                let last = i + 1 == n_steps;
+                let set: Vec<usize> = if last {
+                    analysis.free.clone()
+                } else {
+                    all.iter()
+                        .copied()
+                        .filter(|p| !analysis.removed[..i.min(analysis.removed.len())].contains(p))
+                        .collect()
+                };
+                // The table's runs before the last have exact redundancies: their steps leave
+                // out the null directions (TABLE_NULL_REL_TOL) and they converge in a few
+                // iterations, with the stall test (TABLE_STALL) as a safety stop; the reduced
+                // model's run is the result and runs with the options as given.
+                if last {
+                    Some(levenberg_marquardt_pose(&problem, &start, &set, &opts.lm))
+                } else if opts.table_lm {
+                    let table_opts = LmOptions {
+                        stall_window: TABLE_STALL.0,
+                        stall_rel_tol: TABLE_STALL.1,
+                        null_rel_tol: TABLE_NULL_REL_TOL,
+                        // The table shows residuals only (and these models' JᵀJ is singular).
+                        std_dev: false,
+                        ..opts.lm
+                    };
+                    Some(levenberg_marquardt_pose(
+                        &problem,
+                        &start,
+                        &set,
+                        &table_opts,
+                    ))
+                } else {
+                    None
+                }
+            })
+            .collect()
+    };
+    for (i, (step, lm)) in analysis.steps.iter().zip(runs).enumerate() {
+        let last = i + 1 == n_steps;
         table.push(TableRow {
             n_params: step.n_params,
             k: step.k,
@@ -2073,13 +2089,27 @@ fn validate(
                 },
                 ..opts.clone()
             };
+            // Each fold starts from the whole fit's parameters (warm start: the fold's minimum
+            // is close to it, so its LM needs fewer iterations from there than from the
+            // nominal; it converges to the same minimum).
+            let mut warm = cal.model.clone();
+            let n = warm.n_params();
+            warm.nominal = cal.params[..n].to_vec();
+            // The folds are independent: in parallel on rayon's pool, joined in fold order.
+            use rayon::prelude::*;
+            let folds: Vec<Result<_, CalibrationError>> = (0..k)
+                .into_par_iter()
+                .map(|f| {
+                    let (te, tr): (Vec<usize>, Vec<usize>) =
+                        (0..train.joints.len()).partition(|&i| group[i] % k == f);
+                    let (a, b) = (PoseSet::pick(&tv, &tr), PoseSet::pick(&tv, &te));
+                    let c = calibrate_poses(&warm, &a.view(), &fold_opts)?;
+                    row_errors(&c, &c.params, &b.view())
+                })
+                .collect();
             let (mut pos, mut rot) = (Vec::new(), Vec::new());
-            for f in 0..k {
-                let (te, tr): (Vec<usize>, Vec<usize>) =
-                    (0..train.joints.len()).partition(|&i| group[i] % k == f);
-                let (a, b) = (PoseSet::pick(&tv, &tr), PoseSet::pick(&tv, &te));
-                let c = calibrate_poses(&cal.model, &a.view(), &fold_opts)?;
-                let (p, r) = row_errors(&c, &c.params, &b.view())?;
+            for fold in folds {
+                let (p, r) = fold?;
                 pos.extend(p);
                 if let Some(r) = r {
                     rot.extend(r);

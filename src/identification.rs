@@ -775,6 +775,30 @@ impl NullProjection {
         })
     }
 
+    /// The normal equations of the kept directions (`W = S⁻¹·basis`: `WᵀG_sW`, `WᵀD_sW`,
+    /// `WᵀJ_sᵀb`) when their condition number is below 100 (k² < 1e4, as the Cholesky path of
+    /// the unprojected step); `None` otherwise (the QR step applies).
+    fn normal_system(
+        &self,
+        gram_s: &DMatrix<f64>,
+        jtb_s: &DVector<f64>,
+        dscaled: &[f64],
+        scale: &[f64],
+    ) -> Option<ProjectedNormal> {
+        let (nf, k) = self.basis.shape();
+        let w = DMatrix::from_fn(nf, k, |row, j| self.basis[(row, j)] / scale[row]);
+        let g = w.transpose() * gram_s * &w;
+        let ev = g.clone().symmetric_eigenvalues();
+        let (max, min) = (ev.max(), ev.min());
+        if !(min > 0.0 && (max / min).sqrt() < 100.0) {
+            return None;
+        }
+        let dw = DMatrix::from_fn(nf, k, |row, j| w[(row, j)] * dscaled[row]);
+        let d = w.transpose() * dw;
+        let b = w.transpose() * jtb_s;
+        Some(ProjectedNormal { w, g, d, b })
+    }
+
     /// The damped step in scaled variables (`Δs = S⁻¹·basis·y`) restricted to the kept
     /// directions: `min ‖R_s Δs − c‖² + ‖diag(damp)·Δs‖²` over `y`, by QR.
     fn solve(
@@ -802,6 +826,22 @@ impl NullProjection {
             .r()
             .solve_upper_triangular(&rhs.rows(0, k).into_owned())?;
         Some(w * y)
+    }
+}
+
+/// [`NullProjection::normal_system`]: the damped step is `W·y` with
+/// `(WᵀG_sW + μ·WᵀD_sW) y = WᵀJ_sᵀb`.
+struct ProjectedNormal {
+    w: DMatrix<f64>,
+    g: DMatrix<f64>,
+    d: DMatrix<f64>,
+    b: DVector<f64>,
+}
+
+impl ProjectedNormal {
+    fn solve(&self, mu: f64) -> Option<DVector<f64>> {
+        let a = &self.g + &self.d * mu;
+        Some(&self.w * a.cholesky()?.solve(&self.b))
     }
 }
 
@@ -859,7 +899,8 @@ pub fn levenberg_marquardt_pose(
     }
     // The QR path's reduced system comes from the same pass as the normal equations when the
     // previous iteration took that path (the choice rarely changes between iterations).
-    let mut prev_qr = false;
+    // (With null directions to find, the start needs R.)
+    let mut prev_qr = opts.null_rel_tol > 0.0;
     // The normal equations at the current parameters, when no step was accepted after them
     // (the standard deviations need them at the end).
     let mut g_final: Option<DMatrix<f64>> = None;
@@ -926,15 +967,23 @@ pub fn levenberg_marquardt_pose(
             }
         }
         let use_cholesky = use_cholesky && projection.is_none();
-        prev_qr = !use_cholesky;
+        // The kept directions' own normal equations, when they are well conditioned.
+        let projected_normal = projection
+            .as_ref()
+            .and_then(|p| p.normal_system(&gram_s, &jtb_s, &dscaled, &scale));
+        prev_qr = !use_cholesky && projected_normal.is_none();
         let (gram, jtb) = if use_cholesky {
             (Some(gram_s), Some(jtb_s))
+        } else if projected_normal.is_some() {
+            (None, Some(jtb_s))
         } else {
             (None, None)
         };
         let mut accepted = false;
         while mu < 1e16 {
+            let projected_step = projected_normal.as_ref().and_then(|pn| pn.solve(mu));
             let step_s = match (&gram, &jtb) {
+                _ if projected_step.is_some() => projected_step,
                 (Some(g), Some(g_b)) => {
                     let mut a = g.clone();
                     for c in 0..nf {
@@ -1388,6 +1437,57 @@ mod tests {
         assert!(a >= b && a - b < 1e-3 * b, "{a} vs {b}");
         // Off by default: the same run as without the field.
         assert_eq!(LmOptions::default().stall_window, 0);
+    }
+
+    #[test]
+    fn null_directions_found_at_the_start_make_the_unreduced_run_converge() {
+        // All 30 parameters of the IRB 140: five null directions at the start (theta6 has no
+        // effect; theta1/gamma_b, pz1/pz_b exactly redundant; px5/theta5 and pz5/alpha5 at the
+        // nominal angles). Ignoring them, LM converges in a few iterations to the reduced
+        // model's fit, without moving along them.
+        let m = crate::robots::irb140();
+        let c = crate::simulation::table35_campaign(&m, 200, 3);
+        let problem = Problem {
+            model: &m,
+            pre: Pose::identity(),
+            joints: &c.joints,
+            measured: &c.measured,
+            sigma: None,
+        };
+        let all: Vec<usize> = (0..m.n_params()).collect();
+        let opts = LmOptions {
+            null_rel_tol: 1e-10,
+            std_dev: false,
+            ..LmOptions::default()
+        };
+        let r = levenberg_marquardt(&problem, &m.nominal, &all, &opts);
+        assert_eq!(r.termination, Termination::Converged);
+        assert!(r.iterations <= 5, "{} iterations", r.iterations);
+        assert_eq!(r.null_directions, 5);
+        let creep = levenberg_marquardt(&problem, &m.nominal, &all, &LmOptions::default());
+        assert_eq!(creep.null_directions, 0);
+        let cost = |r: &LmResult| r.residuals.iter().map(|e| e.norm_squared()).sum::<f64>();
+        // The reduced model (the five removed): the same fit to 1e-4 of the cost (the kept
+        // subspace is not exactly the reduced set: px5/theta5, pz5/alpha5 are first-order).
+        let gone = ["theta6", "theta1", "px5", "pz5", "pz1"].map(|n| m.param_index(n).unwrap());
+        let set: Vec<usize> = all.iter().copied().filter(|p| !gone.contains(p)).collect();
+        let reduced = levenberg_marquardt(&problem, &m.nominal, &set, &LmOptions::default());
+        let (a, b, c) = (cost(&r), cost(&creep), cost(&reduced));
+        assert!((a - c).abs() < 1e-4 * c, "{a} vs reduced {c}");
+        // The creep walks on along the curved valley (second-order effects of the
+        // redundancies) to a cost lower by a fraction of a percent.
+        assert!(b < a && a - b < 1e-2 * b, "{a} vs creep {b}");
+        // theta6 (no effect) and the exactly redundant sums stay where they started.
+        let idx = |n: &str| m.param_index(n).unwrap();
+        assert_eq!(r.params[idx("theta6")], m.nominal[idx("theta6")]);
+        let d = |p: &str| r.params[idx(p)] - m.nominal[idx(p)];
+        assert!(
+            (d("pz1") - d("pz_b")).abs() < 1e-9,
+            "{} {}",
+            d("pz1"),
+            d("pz_b")
+        );
+        assert!((d("pz1") + d("pz_b")).abs() > 1e-3);
     }
 
     #[test]

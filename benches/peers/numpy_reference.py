@@ -18,7 +18,8 @@ file (`rapidfix model show irb140 > model.json`), and runs, with numpy only:
      (calibration::TABLE_NULL_REL_TOL), these runs find their null directions once at the
      start -- singular values of the unit-norm-scaled R below NULL_REL_TOL of the largest,
      and columns whose norm is below NULL_REL_TOL of the largest -- and every step stays in the
-     span of the other right singular vectors (a fixed subspace of the free parameters), so
+     span of the other right singular vectors (a fixed subspace of the free parameters; its
+     own normal equations when their condition number is below 100, else QR), so
      they converge instead of creeping along the exact redundancies; the stall test (relative
      cost decrease < 1e-9 over 3 accepted iterations) stays as a safety stop.
 It is not a port: the chain is evaluated for all poses at once (arrays m x 3 x 3), the
@@ -145,11 +146,24 @@ def lm(ops, p0, q, meas, rg, tg, free, qr=False, max_it=50, mu=1e-3, lam=10.0):
                 if 0 < keep.sum() < nf:
                     basis = np.where(null_col[:, None], 0.0, vt[keep].T * sc[:, None])
             W = None if basis is None else basis / sc[:, None]
+            Gp = None
+            if W is not None:
+                # The kept directions' normal equations, when well conditioned (k < 100).
+                Gp = W.T @ (Js.T @ Js) @ W
+                ev = np.linalg.eigvalsh(Gp)
+                if not (ev.min() > 0 and np.sqrt(ev.max() / ev.min()) < 100):
+                    Gp = None
+                else:
+                    Dp, gp, g = W.T @ (sc[:, None] ** 2 * W), W.T @ (Js.T @ b), Js.T @ b
         else:
             G, g = Js.T @ Js, Js.T @ b
         accepted = False
         while mu < 1e16:
-            if qr and W is not None:
+            if qr and Gp is not None:
+                step = W @ np.linalg.solve(Gp + mu * Dp, gp)
+                if abs(step @ g) <= 1e-13 * cost:
+                    return p, e, it, "converged", nulls(basis)
+            elif qr and W is not None:
                 A = np.vstack([Rr @ W, (np.sqrt(mu) * sc)[:, None] * W])
                 y = np.linalg.lstsq(A, np.concatenate([c, np.zeros(nf)]), rcond=None)[0]
                 step = W @ y
