@@ -28,8 +28,8 @@
 use crate::identifiability::analyse_pose_keeping;
 use crate::identifiability::{Analysis, AnalysisOptions};
 use crate::identification::{
-    IterationStats, LmOptions, LmResult, OrientationData, PoseProblem, Termination, ToolAssignment,
-    levenberg_marquardt_pose,
+    IterationStats, LmOptions, LmResult, OrientationData, PoseProblem, StartSystem, Termination,
+    ToolAssignment, levenberg_marquardt_pose, levenberg_marquardt_shared,
 };
 use crate::kinematics::{Model, OpKind, Pose, nearest_rotation};
 use crate::registration::kabsch;
@@ -1007,6 +1007,9 @@ pub fn calibrate_poses(
     // The runs are independent: in parallel on rayon's pool (each one's numbers do not depend
     // on the thread count; the rows keep their order).
     let n_steps = analysis.steps.len();
+    // The table's runs start where the reduced one does, over subsets of `all`: one pass at
+    // the start serves their first iterations.
+    let shared = (opts.table_lm && n_steps > 1).then(|| StartSystem::new(&problem, &start, &all));
     let runs: Vec<Option<LmResult>> = {
         use rayon::prelude::*;
         (0..n_steps)
@@ -1036,12 +1039,10 @@ pub fn calibrate_poses(
                         std_dev: false,
                         ..opts.lm
                     };
-                    Some(levenberg_marquardt_pose(
-                        &problem,
-                        &start,
-                        &set,
-                        &table_opts,
-                    ))
+                    Some(match &shared {
+                        Some(sh) => levenberg_marquardt_shared(&problem, sh, &set, &table_opts),
+                        None => levenberg_marquardt_pose(&problem, &start, &set, &table_opts),
+                    })
                 } else {
                     None
                 }

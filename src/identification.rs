@@ -863,15 +863,113 @@ pub fn levenberg_marquardt_pose(
     free: &[usize],
     opts: &LmOptions,
 ) -> LmResult {
+    levenberg_marquardt_from(problem, start, free, opts, None)
+}
+
+/// What several Levenberg-Marquardt runs from the same start over subsets of the same columns
+/// share ([`StartSystem::new`]): the joints' sines and cosines, the start's residuals, and the
+/// normal equations and triangular factor of all the columns there. A run over a subset takes
+/// its first iteration's system from them ([`levenberg_marquardt_shared`]) instead of a pass
+/// over every row: to rounding the same numbers.
+#[derive(Debug, Clone)]
+pub struct StartSystem {
+    params: Vec<f64>,
+    cols: Vec<usize>,
+    qsc: Option<Vec<JointSinCos>>,
+    res: (Vec<Vector3<f64>>, Option<Vec<Vector3<f64>>>),
+    g: DMatrix<f64>,
+    jtb: DVector<f64>,
+    r: DMatrix<f64>,
+    c: DVector<f64>,
+}
+
+impl StartSystem {
+    /// One pass over the rows at `params` for the columns `cols`.
+    pub fn new(problem: &PoseProblem<'_>, params: &[f64], cols: &[usize]) -> Self {
+        let qsc = problem
+            .compliance
+            .is_none()
+            .then(|| joint_sin_cos(problem.joints));
+        let res = problem.residuals_with(params, qsc.as_deref());
+        let (g, jtb, red) =
+            problem.normal_equations_and_reduced(params, cols, true, qsc.as_deref());
+        let (r, c) = red.expect("requested");
+        StartSystem {
+            params: params.to_vec(),
+            cols: cols.to_vec(),
+            qsc,
+            res,
+            g,
+            jtb,
+            r,
+            c,
+        }
+    }
+
+    /// The first iteration's normal equations and (unscaled) triangular system of `free`, a
+    /// subset of the columns; `None` when it is not one.
+    #[allow(clippy::type_complexity)]
+    fn select(
+        &self,
+        free: &[usize],
+    ) -> Option<(DMatrix<f64>, DVector<f64>, DMatrix<f64>, DVector<f64>)> {
+        let pos: Vec<usize> = free
+            .iter()
+            .map(|p| self.cols.iter().position(|c| c == p))
+            .collect::<Option<_>>()?;
+        let k = pos.len();
+        let g = DMatrix::from_fn(k, k, |a, b| self.g[(pos[a], pos[b])]);
+        let jtb = DVector::from_fn(k, |a, _| self.jtb[pos[a]]);
+        if pos.iter().enumerate().all(|(a, &p)| a == p) && k == self.cols.len() {
+            return Some((g, jtb, self.r.clone(), self.c.clone()));
+        }
+        // ‖J_S x − b‖² = ‖R[:, S] x − c‖² + const: R_S and its c from a QR of R[:, S].
+        let rs = DMatrix::from_fn(self.r.nrows(), k, |i, j| self.r[(i, pos[j])]);
+        let mut rhs = self.c.clone();
+        let qr = rs.qr();
+        qr.q_tr_mul(&mut rhs);
+        Some((g, jtb, qr.r(), rhs.rows(0, k).into_owned()))
+    }
+}
+
+/// [`levenberg_marquardt_pose`] from the start of `shared` (its parameters), over `free` (a
+/// subset of its columns), with the first iteration's system taken from it.
+pub fn levenberg_marquardt_shared(
+    problem: &PoseProblem<'_>,
+    shared: &StartSystem,
+    free: &[usize],
+    opts: &LmOptions,
+) -> LmResult {
+    levenberg_marquardt_from(problem, &shared.params, free, opts, Some(shared))
+}
+
+fn levenberg_marquardt_from(
+    problem: &PoseProblem<'_>,
+    start: &[f64],
+    free: &[usize],
+    opts: &LmOptions,
+    shared: Option<&StartSystem>,
+) -> LmResult {
     let mut params = start.to_vec();
+    let mut first = shared.and_then(|s| s.select(free));
+    let shared = shared.filter(|_| first.is_some());
     // The joints' sines and cosines, once for all passes of this run (when they do not depend
     // on the parameters).
-    let qsc = problem
-        .compliance
-        .is_none()
-        .then(|| joint_sin_cos(problem.joints));
-    let qsc = qsc.as_deref();
-    let mut res = problem.residuals_with(&params, qsc);
+    let own_qsc = match shared {
+        Some(_) => None,
+        None => problem
+            .compliance
+            .is_none()
+            .then(|| joint_sin_cos(problem.joints)),
+    };
+    let qsc = match shared {
+        Some(s) => s.qsc.as_deref(),
+        None => own_qsc.as_deref(),
+    };
+    let mut res = match shared {
+        Some(s) => s.res.clone(),
+        None => problem.residuals_with(&params, qsc),
+    };
     let mut cost = problem.cost(&res);
     let mut history = vec![IterationStats {
         iteration: 0,
@@ -906,8 +1004,10 @@ pub fn levenberg_marquardt_pose(
     let mut g_final: Option<DMatrix<f64>> = None;
     let mut projection: Option<NullProjection> = None;
     while iterations < opts.max_iterations {
-        let (g, jtb_raw, pre_reduced) =
-            problem.normal_equations_and_reduced(&params, free, prev_qr, qsc);
+        let (g, jtb_raw, pre_reduced) = match first.take() {
+            Some((g, jtb, r, c)) => (g, jtb, Some((r, c))),
+            None => problem.normal_equations_and_reduced(&params, free, prev_qr, qsc),
+        };
         // Column scaling to unit norm: a change of variables Δ = S Δs that leaves the minimiser
         // of each damped subproblem unchanged when the damping is expressed in original units.
         let scale: Vec<f64> = (0..nf)
@@ -956,7 +1056,7 @@ pub fn levenberg_marquardt_pose(
                 *qr_system = Some((r, c));
             }
         };
-        if !use_cholesky {
+        if !use_cholesky && projection.is_none() {
             reduce(&mut qr_system);
         }
         // The null directions, judged once at the start (NullProjection).
