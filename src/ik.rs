@@ -346,6 +346,11 @@ fn rx(a: f64) -> Matrix3<f64> {
     Matrix3::new(1.0, 0.0, 0.0, 0.0, c, -s, 0.0, s, c)
 }
 
+/// `rx(−π/2)`, computed once (the same numbers as calling `rx`, without two `sin_cos` per arm
+/// solution).
+static RX_MINUS_HALF_PI: std::sync::LazyLock<Matrix3<f64>> =
+    std::sync::LazyLock::new(|| rx(-FRAC_PI_2));
+
 fn ry(a: f64) -> Matrix3<f64> {
     let (s, c) = a.sin_cos();
     Matrix3::new(c, 0.0, s, 0.0, 1.0, 0.0, -s, 0.0, c)
@@ -417,6 +422,24 @@ pub fn flange_from_tcp(tcp: &Pose, tool: &Pose) -> Pose {
 struct Raw {
     q: [f64; 6],
     sing: Singularity,
+}
+
+/// The part of the closed form that all eight arm solutions of a flange pose share
+/// ([`Ik::prelude`]).
+struct Prelude {
+    /// Wrist centre in the base frame, mm.
+    p: [f64; 3],
+    /// Its distance from the axis-1 line in the shoulder plane, mm.
+    rho_abs: f64,
+    shoulder_free: bool,
+    /// Distance of the wrist centre from axis 2 (front solution), mm, for messages.
+    front_distance: f64,
+    min_reach: f64,
+    max_reach: f64,
+    /// Wrist centre in the frame the pose was given in, mm, for messages.
+    wc: [f64; 3],
+    /// The last joint frame's rotation in the base frame.
+    target_r: Matrix3<f64>,
 }
 
 impl Ik {
@@ -659,6 +682,37 @@ impl Ik {
         hint: &[f64; 6],
         mask: u8,
     ) -> Result<[Result<Raw, IkError>; 8], IkError> {
+        let pre = self.prelude(flange, hint)?;
+        Ok(std::array::from_fn(|idx| {
+            if mask & (1 << idx) == 0 {
+                return Err(IkError::InvalidConfData { cfx: idx as i32 });
+            }
+            match &pre {
+                Ok(pre) => self.branch(pre, hint, idx),
+                Err(e) => Err(e.clone()),
+            }
+        }))
+    }
+
+    /// Arm solution `idx` (cfx) alone: the same numbers as [`Ik::raw_branches`] gives for it,
+    /// without building the other seven (the Pose Redefinition loop and the controller's
+    /// programmed configuration need one).
+    fn raw_branch(
+        &self,
+        flange: &Pose,
+        hint: &[f64; 6],
+        idx: usize,
+    ) -> Result<Result<Raw, IkError>, IkError> {
+        Ok(match self.prelude(flange, hint)? {
+            Ok(pre) => self.branch(&pre, hint, idx),
+            Err(e) => Err(e),
+        })
+    }
+
+    /// What the eight arm solutions of a flange pose share: the wrist centre in the base and
+    /// the target rotation. The outer error is a bad pose or hint; the inner one a wrist centre
+    /// inside the shoulder offset, which no arm solution reaches.
+    fn prelude(&self, flange: &Pose, hint: &[f64; 6]) -> Result<Result<Prelude, IkError>, IkError> {
         check_pose(flange)?;
         check_joints(hint, "hint")?;
         // tool0 → the last joint frame (ABB's tool0 is that frame turned about z, SPEC §2.2).
@@ -673,11 +727,10 @@ impl Ik {
         let wc = [wc_world.x, wc_world.y, wc_world.z];
         let shoulder_free = r < SHOULDER_FREE_EPS_MM && dl.abs() < SHOULDER_FREE_EPS_MM;
         let rho_abs = if r < dl.abs() - REACH_EPS_MM {
-            let e = IkError::InsideShoulderOffset {
+            return Ok(Err(IkError::InsideShoulderOffset {
                 radius_mm: r,
                 offset_mm: dl.abs(),
-            };
-            return Ok(std::array::from_fn(|_| Err(e.clone())));
+            }));
         } else if shoulder_free {
             0.0
         } else {
@@ -686,67 +739,89 @@ impl Ik {
         let front_distance = (rho_abs - a1).hypot(d1 - p.z);
         let rb = self.base.r.transpose();
         let target_r = rb * last_r;
-        Ok(std::array::from_fn(|idx| {
-            if mask & (1 << idx) == 0 {
-                return Err(IkError::InvalidConfData { cfx: idx as i32 });
-            }
-            let s = if idx & 4 != 0 { -1.0 } else { 1.0 };
-            let e = if idx & 2 != 0 { -1.0 } else { 1.0 };
-            let w = if idx & 1 != 0 { -1.0 } else { 1.0 };
-            let rho = s * rho_abs;
-            let u1 = if shoulder_free {
-                hint[0] + self.offset[0] + if s < 0.0 { PI } else { 0.0 }
-            } else {
-                p.y.atan2(p.x) - dl.atan2(rho)
-            };
-            let x = rho - a1;
-            let y = d1 - p.z;
-            let dist = x.hypot(y);
-            if dist > max_reach + REACH_EPS_MM || dist < min_reach - REACH_EPS_MM {
-                return Err(IkError::Unreachable {
-                    distance_mm: front_distance,
-                    min_reach_mm: min_reach,
-                    max_reach_mm: max_reach,
-                    wrist_centre_mm: wc,
-                });
-            }
-            let c = ((dist * dist - a2 * a2 - l3 * l3) / (2.0 * a2 * l3)).clamp(-1.0, 1.0);
-            let beta = e * c.acos();
-            let (sb, cb) = beta.sin_cos();
-            let u3 = beta - self.phi3;
-            let u2 = y.atan2(x) - (l3 * sb).atan2(a2 + l3 * cb);
-            // Wrist: M = Rz(u4)·Ry(−u5)·Rz(u6).
-            let r03 = rz(u1) * rx(-FRAC_PI_2) * rz(u2 + u3) * rx(-FRAC_PI_2);
-            let m = r03.transpose() * target_r;
-            let h = m[(0, 2)].hypot(m[(1, 2)]);
-            let wrist_split = h < WRIST_SPLIT_EPS;
-            let (u4, u5) = if wrist_split {
-                let u5 = if m[(2, 2)] >= 0.0 { 0.0 } else { w * PI };
-                (hint[3] + self.offset[3], u5)
-            } else {
-                (
-                    (-w * m[(1, 2)]).atan2(-w * m[(0, 2)]),
-                    (w * h).atan2(m[(2, 2)]),
-                )
-            };
-            let n = ry(u5) * rz(-u4) * m;
-            let u6 = n[(1, 0)].atan2(n[(0, 0)]);
-            let u = [u1, u2, u3, u4, u5, u6];
-            let mut q = [0.0; 6];
-            for j in 0..6 {
-                q[j] = wrap(u[j] - self.offset[j]);
-            }
-            Ok(Raw {
-                q,
-                sing: Singularity {
-                    wrist_sin_q5: h.min(1.0),
-                    shoulder_mm: rho_abs,
-                    elbow_sin: sb.abs(),
-                    wrist_split,
-                    shoulder_free,
-                },
-            })
+        Ok(Ok(Prelude {
+            p: [p.x, p.y, p.z],
+            rho_abs,
+            shoulder_free,
+            front_distance,
+            min_reach,
+            max_reach,
+            wc,
+            target_r,
         }))
+    }
+
+    /// Arm solution `idx` (cfx bits: shoulder, elbow, wrist) from the shared [`Prelude`].
+    fn branch(&self, pre: &Prelude, hint: &[f64; 6], idx: usize) -> Result<Raw, IkError> {
+        let Prelude {
+            p: [px, py, pz],
+            rho_abs,
+            shoulder_free,
+            front_distance,
+            min_reach,
+            max_reach,
+            wc,
+            target_r,
+        } = *pre;
+        let dl = self.lateral;
+        let (a1, d1, a2, l3) = (self.t1.x, self.t1.z, self.t2.x, self.l3);
+        let s = if idx & 4 != 0 { -1.0 } else { 1.0 };
+        let e = if idx & 2 != 0 { -1.0 } else { 1.0 };
+        let w = if idx & 1 != 0 { -1.0 } else { 1.0 };
+        let rho = s * rho_abs;
+        let u1 = if shoulder_free {
+            hint[0] + self.offset[0] + if s < 0.0 { PI } else { 0.0 }
+        } else {
+            py.atan2(px) - dl.atan2(rho)
+        };
+        let x = rho - a1;
+        let y = d1 - pz;
+        let dist = x.hypot(y);
+        if dist > max_reach + REACH_EPS_MM || dist < min_reach - REACH_EPS_MM {
+            return Err(IkError::Unreachable {
+                distance_mm: front_distance,
+                min_reach_mm: min_reach,
+                max_reach_mm: max_reach,
+                wrist_centre_mm: wc,
+            });
+        }
+        let c = ((dist * dist - a2 * a2 - l3 * l3) / (2.0 * a2 * l3)).clamp(-1.0, 1.0);
+        let beta = e * c.acos();
+        let (sb, cb) = beta.sin_cos();
+        let u3 = beta - self.phi3;
+        let u2 = y.atan2(x) - (l3 * sb).atan2(a2 + l3 * cb);
+        // Wrist: M = Rz(u4)·Ry(−u5)·Rz(u6).
+        let rx_m90 = *RX_MINUS_HALF_PI;
+        let r03 = rz(u1) * rx_m90 * rz(u2 + u3) * rx_m90;
+        let m = r03.transpose() * target_r;
+        let h = m[(0, 2)].hypot(m[(1, 2)]);
+        let wrist_split = h < WRIST_SPLIT_EPS;
+        let (u4, u5) = if wrist_split {
+            let u5 = if m[(2, 2)] >= 0.0 { 0.0 } else { w * PI };
+            (hint[3] + self.offset[3], u5)
+        } else {
+            (
+                (-w * m[(1, 2)]).atan2(-w * m[(0, 2)]),
+                (w * h).atan2(m[(2, 2)]),
+            )
+        };
+        let n = ry(u5) * rz(-u4) * m;
+        let u6 = n[(1, 0)].atan2(n[(0, 0)]);
+        let u = [u1, u2, u3, u4, u5, u6];
+        let mut q = [0.0; 6];
+        for j in 0..6 {
+            q[j] = wrap(u[j] - self.offset[j]);
+        }
+        Ok(Raw {
+            q,
+            sing: Singularity {
+                wrist_sin_q5: h.min(1.0),
+                shoulder_mm: rho_abs,
+                elbow_sin: sb.abs(),
+                wrist_split,
+                shoulder_free,
+            },
+        })
     }
 
     /// The values `v + 2πk` of joint `j` within its limits; for very wide ranges only the 17
@@ -776,11 +851,18 @@ impl Ik {
     ) -> Result<IkSolution, IkError> {
         let mut q = [0.0; 6];
         for (j, qj) in q.iter_mut().enumerate() {
-            let best = self.candidates(j, raw.q[j], targets[j]).min_by(|a, b| {
-                score(j, *a)
-                    .partial_cmp(&score(j, *b))
-                    .unwrap_or(std::cmp::Ordering::Equal)
-            });
+            // The first candidate of least score (as `min_by` picks), each scored once.
+            let mut best: Option<(f64, (i64, f64))> = None;
+            for v in self.candidates(j, raw.q[j], targets[j]) {
+                let s = score(j, v);
+                if best
+                    .as_ref()
+                    .is_none_or(|(_, b)| s.partial_cmp(b) == Some(std::cmp::Ordering::Less))
+                {
+                    best = Some((v, s));
+                }
+            }
+            let best = best.map(|(v, _)| v);
             match best {
                 Some(v) => *qj = v,
                 None => {
@@ -877,9 +959,8 @@ impl Ik {
         if !(0..8).contains(&branch) {
             return Err(IkError::InvalidConfData { cfx: branch });
         }
-        let raws = self.raw_branches_masked(flange, hint, 1 << branch)?;
+        let raw = self.raw_branch(flange, hint, branch as usize)??;
         let h = *hint;
-        let raw = raws[branch as usize].clone()?;
         self.pick(&raw, branch, hint, move |j, v| (0, (v - h[j]).abs()))
     }
 
@@ -907,7 +988,6 @@ impl Ik {
                 }
             }),
         };
-        let mut raws = self.raw_branches_masked(flange, &hint, 1 << conf.cfx)?;
         let targets: [f64; 6] = std::array::from_fn(|j| {
             if matches!(j, 0 | 3 | 5) {
                 (f64::from(cfs[j]) + 0.5) * FRAC_PI_2
@@ -924,43 +1004,40 @@ impl Ik {
         };
         // Fast path: only the programmed arm solution. On failure, all of them, to say which
         // configurations would work.
-        let first = raws[conf.cfx as usize]
-            .clone()
+        let first = self
+            .raw_branch(flange, &hint, conf.cfx as usize)?
             .and_then(|r| self.pick(&r, conf.cfx, &targets, score));
-        if first.is_err() {
-            raws = self.raw_branches(flange, &hint)?;
-        }
-        let mut available = Vec::new();
-        let mut chosen = None;
-        if let Ok(s) = first {
-            chosen = Some(Ok(s));
-        }
-        for (b, raw) in raws.into_iter().enumerate() {
-            if chosen.as_ref().is_some_and(Result::is_ok) {
-                break;
-            }
-            let r = raw.and_then(|r| self.pick(&r, b as i32, &targets, score));
-            if r.is_ok() {
-                available.push(b as i32);
-            }
-            if b as i32 == conf.cfx {
-                chosen = Some(r);
-            }
-        }
-        let sol = match chosen {
-            Some(Ok(s)) => s,
-            Some(Err(e)) => {
-                if available.is_empty() {
-                    return Err(e);
+        let sol = match first {
+            Ok(s) => s,
+            Err(_) => {
+                let raws = self.raw_branches(flange, &hint)?;
+                let mut available = Vec::new();
+                let mut chosen = None;
+                for (b, raw) in raws.into_iter().enumerate() {
+                    let r = raw.and_then(|r| self.pick(&r, b as i32, &targets, score));
+                    if r.is_ok() {
+                        available.push(b as i32);
+                    }
+                    if b as i32 == conf.cfx {
+                        chosen = Some(r);
+                    }
                 }
-                return Err(IkError::NoSolutionForConfiguration {
-                    cfx: conf.cfx,
-                    reason: e.to_string(),
-                    available,
-                    beyond_limits: matches!(e, IkError::OutsideLimits { .. }),
-                });
+                match chosen {
+                    Some(Ok(s)) => s,
+                    Some(Err(e)) => {
+                        if available.is_empty() {
+                            return Err(e);
+                        }
+                        return Err(IkError::NoSolutionForConfiguration {
+                            cfx: conf.cfx,
+                            reason: e.to_string(),
+                            available,
+                            beyond_limits: matches!(e, IkError::OutsideLimits { .. }),
+                        });
+                    }
+                    None => return Err(IkError::InvalidConfData { cfx: conf.cfx }),
+                }
             }
-            None => return Err(IkError::InvalidConfData { cfx: conf.cfx }),
         };
         if opts.exact_quadrants {
             for j in [0usize, 3, 5] {
@@ -1061,6 +1138,46 @@ mod tests {
 
     fn same_angle(a: f64, b: f64, tol: f64) -> bool {
         wrap(a - b).abs() < tol
+    }
+
+    /// The one-branch path of the loop ([`Ik::raw_branch`]) gives, bit for bit, the numbers
+    /// and the errors that the eight-branch path gives for that branch, also unreachable poses
+    /// and the wrist/shoulder singular splits.
+    #[test]
+    fn one_branch_equals_that_branch_of_all_eight() {
+        let model = robots::irb140();
+        let ik = Ik::from_model(&model).expect("shape");
+        let mut rng = StdRng::seed_from_u64(11);
+        let mut poses: Vec<(Pose, [f64; 6])> = (0..300)
+            .map(|_| {
+                let q = random_q(&mut rng, &ik);
+                let hint = random_q(&mut rng, &ik);
+                (ik.fk_flange(&q), hint)
+            })
+            .collect();
+        // Wrist straight (q5 = 0), wrist centre on axis 1, and out of reach.
+        poses.push((ik.fk_flange(&[0.1, 0.2, 0.1, 0.3, 0.0, -0.2]), [0.5; 6]));
+        let mut far = ik.fk_flange(&[0.0; 6]);
+        far.t.x += 5000.0;
+        poses.push((far, [0.0; 6]));
+        let mut checked = 0;
+        for (f, hint) in &poses {
+            let all = ik.raw_branches(f, hint).expect("valid pose");
+            for (b, expected) in all.iter().enumerate() {
+                let one = ik.raw_branch(f, hint, b).expect("valid pose");
+                match (expected, &one) {
+                    (Ok(a), Ok(o)) => {
+                        let bits = |q: &[f64; 6]| q.map(f64::to_bits);
+                        assert_eq!(bits(&a.q), bits(&o.q), "branch {b}");
+                        assert_eq!(a.sing.wrist_sin_q5.to_bits(), o.sing.wrist_sin_q5.to_bits());
+                        checked += 1;
+                    }
+                    (Err(a), Err(o)) => assert_eq!(a.to_string(), o.to_string()),
+                    _ => panic!("branch {b}: {} vs {}", expected.is_ok(), one.is_ok()),
+                }
+            }
+        }
+        assert!(checked > 1500, "{checked} arm solutions compared");
     }
 
     /// ABB IRB 120 from its data sheet (SPEC §2.2), flange only.

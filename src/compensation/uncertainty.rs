@@ -14,8 +14,9 @@
 
 use super::Compensator;
 use crate::calibration::base_params;
-use crate::kinematics::{Model, OpKind, Pose};
+use crate::kinematics::{JacobianScratch, Model, OpKind, Pose, PreparedChain};
 use nalgebra::DMatrix;
+use std::sync::atomic::{AtomicU64, Ordering};
 
 /// Posterior covariance of the robot parameters that move a program's TCP.
 #[derive(Debug, Clone)]
@@ -29,7 +30,12 @@ pub struct Uncertainty {
     /// `JΣJᵀ = |Lᵀ Jᵀ|²` costs half the full quadratic form and vectorises. `None` when the
     /// factorisation fails in rounding (the full form is used).
     chol_rows: Option<Vec<f64>>,
+    /// Identifies this posterior (clones share it) for the per-thread prepared chain.
+    id: u64,
 }
+
+/// Source of [`Uncertainty`] ids.
+static NEXT_ID: AtomicU64 = AtomicU64::new(0);
 
 /// Buffers of [`Uncertainty::tcp_sigma_mm`], reused across the targets of one thread.
 #[derive(Default)]
@@ -38,6 +44,11 @@ struct Scratch {
     jacobian: Vec<f64>,
     row: Vec<f64>,
     tmp: Vec<f64>,
+    /// The chain prepared for the last (uncertainty id, parameter vector): a program's targets
+    /// mostly share one tool, so the constant rotations' sines and cosines are evaluated once,
+    /// not once per target. [`PreparedChain::jacobian`] is bit-identical to [`Model::jacobian`].
+    chain: Option<(u64, Vec<f64>, PreparedChain)>,
+    frames: JacobianScratch,
 }
 
 thread_local! {
@@ -114,6 +125,7 @@ impl Uncertainty {
             params,
             cov_rows,
             chol_rows,
+            id: NEXT_ID.fetch_add(1, Ordering::Relaxed),
         })
     }
 
@@ -138,6 +150,8 @@ impl Uncertainty {
             jacobian: j,
             row,
             tmp,
+            chain,
+            frames,
         } = s;
         p.clear();
         p.extend_from_slice(comp.real_parameters());
@@ -148,7 +162,19 @@ impl Uncertainty {
             }
         }
         let n = model.n_params();
-        model.jacobian(p, q, false, j);
+        let same = |c: &(u64, Vec<f64>, PreparedChain)| {
+            c.0 == self.id
+                && c.1.len() == p.len()
+                && c.1
+                    .iter()
+                    .zip(p.iter())
+                    .all(|(a, b)| a.to_bits() == b.to_bits())
+        };
+        if !chain.as_ref().is_some_and(same) {
+            *chain = Some((self.id, p.clone(), model.prepare(p)));
+        }
+        let prepared = &chain.as_ref().expect("just prepared").2;
+        prepared.jacobian(q, false, j, frames);
         // σ² = Σ_r J_r Σ J_rᵀ over the three position rows.
         let k = self.params.len();
         row.clear();
@@ -172,15 +198,15 @@ impl Uncertainty {
                     let lb = &l[at..at + b + 1];
                     at += b + 1;
                     let (a0, a1, a2) = (x0[b], x1[b], x2[b]);
-                    for (((v0, v1), v2), &lv) in y0[..=b]
-                        .iter_mut()
-                        .zip(y1[..=b].iter_mut())
-                        .zip(y2[..=b].iter_mut())
-                        .zip(lb)
-                    {
-                        *v0 += lv * a0;
-                        *v1 += lv * a1;
-                        *v2 += lv * a2;
+                    // Equal-length slices, indexed: no bounds checks, and the three rows
+                    // vectorise (the same additions in the same order as element by element).
+                    let n = lb.len();
+                    let (v0, v1, v2) = (&mut y0[..n], &mut y1[..n], &mut y2[..n]);
+                    for i in 0..n {
+                        let lv = lb[i];
+                        v0[i] += lv * a0;
+                        v1[i] += lv * a1;
+                        v2[i] += lv * a2;
                     }
                 }
                 for y in [&*y0, &*y1, &*y2] {
@@ -250,5 +276,16 @@ mod tests {
             worst = worst.max((a - b).abs() / b);
         }
         assert!(worst < 1e-12, "relative difference {worst:e}");
+        // The per-thread prepared chain follows the tool: A, B, A gives A's value again, and
+        // a fresh scratch (nothing cached) gives the same.
+        let other = Pose::from_xyz_zyx(nalgebra::Vector3::new(0.0, 0.0, 90.0), 0.0, 0.0, 0.0);
+        let q = [0.3, -0.2, 0.4, 0.5, 0.6, -0.7];
+        let a = fast.tcp_sigma_mm(&comp, &q, &tool);
+        let b = fast.tcp_sigma_mm(&comp, &q, &other);
+        assert_eq!(fast.tcp_sigma_mm(&comp, &q, &tool).to_bits(), a.to_bits());
+        assert!((a - b).abs() > 1e-4, "the tool changes σ: {a} vs {b} mm");
+        let mut s = Scratch::default();
+        let uncached = fast.tcp_sigma_mm_with(&comp, &q, &other, &mut s);
+        assert_eq!(uncached.to_bits(), b.to_bits());
     }
 }

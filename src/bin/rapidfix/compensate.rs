@@ -510,6 +510,10 @@ pub fn run(a: &CompensateArgs) -> Result<u8> {
         );
     }
     crate::common::emit(&out)?;
+    // The command ends here and the process with it: freeing the parsed modules and the
+    // per-target report (several small allocations per target) would only cost time, 5 % of
+    // the command on a 20,000-target module (callgrind).
+    std::mem::forget((program, context, report));
     Ok(if failed && !a.allow_partial { 3 } else { 0 })
 }
 
