@@ -753,16 +753,8 @@ impl Ik {
 
     /// Arm solution `idx` (cfx bits: shoulder, elbow, wrist) from the shared [`Prelude`].
     fn branch(&self, pre: &Prelude, hint: &[f64; 6], idx: usize) -> Result<Raw, IkError> {
-        let Prelude {
-            p: [px, py, pz],
-            rho_abs,
-            shoulder_free,
-            front_distance,
-            min_reach,
-            max_reach,
-            wc,
-            target_r,
-        } = *pre;
+        let [px, py, pz] = pre.p;
+        let (rho_abs, shoulder_free) = (pre.rho_abs, pre.shoulder_free);
         let dl = self.lateral;
         let (a1, d1, a2, l3) = (self.t1.x, self.t1.z, self.t2.x, self.l3);
         let s = if idx & 4 != 0 { -1.0 } else { 1.0 };
@@ -777,12 +769,12 @@ impl Ik {
         let x = rho - a1;
         let y = d1 - pz;
         let dist = x.hypot(y);
-        if dist > max_reach + REACH_EPS_MM || dist < min_reach - REACH_EPS_MM {
+        if dist > pre.max_reach + REACH_EPS_MM || dist < pre.min_reach - REACH_EPS_MM {
             return Err(IkError::Unreachable {
-                distance_mm: front_distance,
-                min_reach_mm: min_reach,
-                max_reach_mm: max_reach,
-                wrist_centre_mm: wc,
+                distance_mm: pre.front_distance,
+                min_reach_mm: pre.min_reach,
+                max_reach_mm: pre.max_reach,
+                wrist_centre_mm: pre.wc,
             });
         }
         let c = ((dist * dist - a2 * a2 - l3 * l3) / (2.0 * a2 * l3)).clamp(-1.0, 1.0);
@@ -793,7 +785,7 @@ impl Ik {
         // Wrist: M = Rz(u4)·Ry(−u5)·Rz(u6).
         let rx_m90 = *RX_MINUS_HALF_PI;
         let r03 = rz(u1) * rx_m90 * rz(u2 + u3) * rx_m90;
-        let m = r03.transpose() * target_r;
+        let m = r03.transpose() * pre.target_r;
         let h = m[(0, 2)].hypot(m[(1, 2)]);
         let wrist_split = h < WRIST_SPLIT_EPS;
         let (u4, u5) = if wrist_split {
