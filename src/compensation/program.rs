@@ -565,14 +565,17 @@ pub fn compensate_program(
     let loaded = payload_compensators(program, &frames, comp, opts, &mut report.warnings);
     // Targets are independent: compensate them in parallel (rayon's pool; `--jobs` sizes it),
     // collected in source order so the output does not depend on the number of threads.
-    let results: Vec<(TargetReport, Vec<Edit>)> = program
+    let (targets, edits): (Vec<TargetReport>, Vec<Vec<Edit>>) = program
         .robtargets()
         .par_iter()
         .map(|target| compensate_target(program, &frames, target, comp, &loaded, uncertainty, opts))
-        .collect();
-    for (tr, edits) in results {
-        report.edits.extend(edits);
-        report.targets.push(tr);
+        .unzip();
+    // Moved once into vectors of their final size (no growth by doubling: on a large module
+    // that was two copies of the edits at the peak).
+    report.targets = targets;
+    report.edits = Vec::with_capacity(edits.iter().map(Vec::len).sum());
+    for e in edits {
+        report.edits.extend(e);
     }
     report
 }

@@ -4,7 +4,9 @@
 
 use anyhow::{Context, Result, bail};
 use clap::{Args, ValueEnum};
-use rapidfix::compensation::program::{ProgramOptions, ProgramReport, Status, compensate_program};
+use rapidfix::compensation::program::{
+    ProgramOptions, ProgramReport, Status, Summary, compensate_program,
+};
 use rapidfix::compensation::uncertainty::{Prior, Uncertainty};
 use rapidfix::compensation::{CompensationOptions, Compensator, ProgramFrame};
 use rapidfix::output_guard::{Kind as OutputKind, OutputGuard};
@@ -503,6 +505,7 @@ pub fn run(a: &CompensateArgs) -> Result<u8> {
         print_text(
             &mut out,
             &report,
+            &summary,
             &a.program,
             written.as_deref(),
             a.dry_run,
@@ -554,15 +557,16 @@ fn print_deflections(out: &mut String, report: &ProgramReport) {
     }
 }
 
+#[allow(clippy::too_many_arguments)]
 pub(crate) fn print_text(
     out: &mut String,
     report: &ProgramReport,
+    s: &Summary,
     input: &Path,
     written: Option<&Path>,
     dry_run: bool,
     allow_partial: bool,
 ) {
-    let s = report.summary();
     outln!(
         out,
         "{}: {} robtargets, {} jointtargets (joint space, left as they are)",

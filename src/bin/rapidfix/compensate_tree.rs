@@ -7,7 +7,7 @@ use crate::compensate::{
     program_options,
 };
 use anyhow::{Context, Result, bail};
-use rapidfix::compensation::program::{ProgramReport, Status, compensate_program};
+use rapidfix::compensation::program::{ProgramReport, Status, Summary, compensate_program};
 use rapidfix::{backup, model_file, rapid};
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
@@ -34,6 +34,21 @@ fn files_below(root: &Path) -> Result<Vec<PathBuf>> {
     }
     out.sort();
     Ok(out)
+}
+
+/// One compensated module of the tree: what is printed and written for it. The per-target
+/// report keeps only the targets that are printed (failed, with warnings or a deflection) and no
+/// edits, and the parsed module is dropped with its task, so that a large backup does not hold
+/// the model, the report and the edits of every target until the end.
+struct Done {
+    path: PathBuf,
+    report: ProgramReport,
+    summary: Summary,
+    /// The rewritten module when it differs from the input (computed while nothing has failed,
+    /// or with --allow-partial).
+    bytes: Option<Vec<u8>>,
+    /// Index of its calibration in the specs.
+    calibration: usize,
 }
 
 /// A calibration read for the tasks that use it.
@@ -112,7 +127,8 @@ pub fn run(a: &CompensateArgs) -> Result<u8> {
     let mut loaded: Vec<Option<Loaded>> = specs.iter().map(|_| None).collect();
     // Compensate every module of every task with its calibration, the task's other modules as
     // context; a task without a calibration is left alone (its files are copied).
-    let mut results: Vec<(PathBuf, rapid::Program, ProgramReport, usize)> = Vec::new();
+    let mut results: Vec<Done> = Vec::new();
+    let mut failed = 0;
     let mut left_alone: Vec<String> = Vec::new();
     // Backups whose Absolute Accuracy verdict was given (once each, not per task).
     let mut aa_asked: Vec<PathBuf> = Vec::new();
@@ -167,21 +183,40 @@ pub fn run(a: &CompensateArgs) -> Result<u8> {
         rapid::task::link(&mut modules);
         // Frames are looked up in the module first, then in the task's modules in order: the
         // whole task as context finds the same as the others would, and copies nothing.
-        let reports: Vec<ProgramReport> = (0..task.modules.len())
-            .map(|k| {
-                pool.install(|| {
-                    compensate_program(
-                        &modules[k],
-                        &modules,
-                        &l.comp,
-                        l.uncertainty.as_ref(),
-                        &opts,
-                    )
-                })
-            })
-            .collect();
-        for ((path, program), report) in task.modules.iter().zip(modules).zip(reports) {
-            results.push((path.clone(), program, report, i));
+        let mut done = Vec::new();
+        for (k, path) in task.modules.iter().enumerate() {
+            let mut report = pool.install(|| {
+                compensate_program(
+                    &modules[k],
+                    &modules,
+                    &l.comp,
+                    l.uncertainty.as_ref(),
+                    &opts,
+                )
+            });
+            let summary = report.summary();
+            failed += summary.failed;
+            let bytes = if !a.dry_run && (failed == 0 || a.allow_partial) {
+                let bytes = marked(a, &specs[i].path, path, &modules[k], &report)?;
+                (bytes != modules[k].source()).then_some(bytes)
+            } else {
+                None
+            };
+            report.edits = Vec::new();
+            report.targets.retain(|t| {
+                t.status == Status::Failed || !t.warnings.is_empty() || t.deflection_mm.is_some()
+            });
+            done.push((path.clone(), report, summary, bytes));
+        }
+        drop(modules);
+        for (path, report, summary, bytes) in done {
+            results.push(Done {
+                path,
+                report,
+                summary,
+                bytes,
+                calibration: i,
+            });
         }
     }
     if results.is_empty() {
@@ -191,14 +226,12 @@ pub fn run(a: &CompensateArgs) -> Result<u8> {
             left_alone.join("\n  ")
         );
     }
-    let failed: usize = results.iter().map(|(_, _, r, _)| r.summary().failed).sum();
     let write = !a.dry_run && (failed == 0 || a.allow_partial);
     let mut changed: HashMap<PathBuf, Vec<u8>> = HashMap::new();
     if write {
-        for (path, program, report, i) in &results {
-            let bytes = marked(a, &specs[*i].path, path, program, report)?;
-            if bytes != program.source() {
-                changed.insert(std::fs::canonicalize(path)?, bytes);
+        for d in &mut results {
+            if let Some(bytes) = d.bytes.take() {
+                changed.insert(std::fs::canonicalize(&d.path)?, bytes);
             }
         }
         match (out_dir, &parent) {
@@ -209,7 +242,7 @@ pub fn run(a: &CompensateArgs) -> Result<u8> {
     if a.json {
         let modules: Vec<serde_json::Value> = results
             .iter()
-            .map(|(path, _, report, i)| {
+            .map(|Done { path, report, summary, calibration: i, .. }| {
                 let failed: Vec<serde_json::Value> = report
                     .targets
                     .iter()
@@ -224,7 +257,7 @@ pub fn run(a: &CompensateArgs) -> Result<u8> {
                     "module": path.display().to_string(),
                     "calibration": specs[*i].path.display().to_string(),
                     "changed": write && std::fs::canonicalize(path).is_ok_and(|c| changed.contains_key(&c)),
-                    "summary": report.summary(),
+                    "summary": summary,
                     "failed": failed,
                     "warnings": report.warnings,
                 })
@@ -243,7 +276,13 @@ pub fn run(a: &CompensateArgs) -> Result<u8> {
         return Ok(if failed > 0 && !a.allow_partial { 3 } else { 0 });
     }
     let mut out = String::new();
-    for (path, _, report, _) in &results {
+    for Done {
+        path,
+        report,
+        summary,
+        ..
+    } in &results
+    {
         let dest = write.then(|| match out_dir {
             Some(out_dir) => out_dir.join(
                 std::fs::canonicalize(path)
@@ -257,7 +296,15 @@ pub fn run(a: &CompensateArgs) -> Result<u8> {
             out_dir.is_some() || std::fs::canonicalize(path).is_ok_and(|c| changed.contains_key(&c))
         });
         // (Whether the tree is written is said once, below.)
-        print_text(&mut out, report, path, dest.as_deref(), a.dry_run, true);
+        print_text(
+            &mut out,
+            report,
+            summary,
+            path,
+            dest.as_deref(),
+            a.dry_run,
+            true,
+        );
     }
     for l in &left_alone {
         out.push_str(&format!("{l}\n"));
