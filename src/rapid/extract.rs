@@ -24,6 +24,7 @@ use super::lexer::{Lexer, LineIndex, Span, TokenKind};
 use super::model::{
     DataLink, DataLinkKind, Declaration, Dim, Displacement, JointTarget, ModuleHeader, Num, Pose,
     Program, RobTarget, RuntimeChange, Scope, Storage, TargetRole, ToolData, Usage, WobjData,
+    push_usage,
 };
 use super::parser::{Agg, AggBuf, Args, Item, Stmt, Stream, aggregate, arguments, statements};
 
@@ -58,6 +59,8 @@ pub(crate) fn build(file: &str, src: Vec<u8>) -> (Program, Vec<RapidError>) {
         }
         b.found
     };
+    let mut found = found;
+    found.shrink();
     let commented = commented_robtargets(&src, &comments);
     problems.sort_by_key(|(s, _)| s.start);
     let errors = problems
@@ -103,6 +106,23 @@ struct Found {
     unresolved: Vec<(String, Usage)>,
     declaration_usages: Vec<(usize, Usage)>,
     links: Vec<DataLink>,
+}
+
+impl Found {
+    /// Returns the growth slack of the model's vectors (up to half of each) to the allocator:
+    /// the model lives as long as the program, often beside the other modules of a task.
+    fn shrink(&mut self) {
+        self.modules.shrink_to_fit();
+        self.decls.shrink_to_fit();
+        self.robtargets.shrink_to_fit();
+        self.jointtargets.shrink_to_fit();
+        self.tools.shrink_to_fit();
+        self.wobjs.shrink_to_fit();
+        self.displacements.shrink_to_fit();
+        self.unresolved.shrink_to_fit();
+        self.declaration_usages.shrink_to_fit();
+        self.links.shrink_to_fit();
+    }
 }
 
 #[derive(Default)]
@@ -199,7 +219,7 @@ impl StatementNames {
 
 /// A name hashed and compared ignoring ASCII case.
 #[derive(Clone, Copy)]
-struct Caseless<'a>(&'a [u8]);
+pub(crate) struct Caseless<'a>(pub(crate) &'a [u8]);
 
 impl PartialEq for Caseless<'_> {
     fn eq(&self, other: &Self) -> bool {
@@ -219,7 +239,7 @@ impl Hash for Caseless<'_> {
 
 /// FNV-1a: fast for short names (std's SipHash guards against crafted keys,
 /// which a program's own identifiers are not).
-struct Fnv(u64);
+pub(crate) struct Fnv(u64);
 
 impl Default for Fnv {
     fn default() -> Fnv {
@@ -1038,7 +1058,7 @@ impl<'a> Builder<'a> {
             });
             let u = usage(TargetRole::Tool, None, None);
             for i in sel {
-                self.found.tools[i].usages.push(u.clone());
+                push_usage(&mut self.found.tools[i].usages, u.clone());
             }
         }
         if let Some((a, b)) = wobj
@@ -1053,7 +1073,7 @@ impl<'a> Builder<'a> {
                 ..usage(TargetRole::Tool, None, None)
             };
             for i in sel {
-                self.found.wobjs[i].usages.push(u.clone());
+                push_usage(&mut self.found.wobjs[i].usages, u.clone());
             }
         }
         consumed
@@ -1108,7 +1128,7 @@ impl<'a> Builder<'a> {
         match robtarget_values(src, agg) {
             Ok(v) => {
                 let i = self.push_robtarget(lines, agg.span, v, None, None, None, None);
-                self.found.robtargets[i].usages.push(usage);
+                push_usage(&mut self.found.robtargets[i].usages, usage);
             }
             Err(p) => self.problems.push(p),
         }
@@ -1129,9 +1149,9 @@ impl<'a> Builder<'a> {
                 });
                 if let Some((&last, rest)) = sel.split_last() {
                     for &i in rest {
-                        self.found.jointtargets[i].usages.push(usage.clone());
+                        push_usage(&mut self.found.jointtargets[i].usages, usage.clone());
                     }
-                    self.found.jointtargets[last].usages.push(usage);
+                    push_usage(&mut self.found.jointtargets[last].usages, usage);
                 }
             }
             Some(d) => {
@@ -1140,9 +1160,9 @@ impl<'a> Builder<'a> {
                 });
                 if let Some((&last, rest)) = sel.split_last() {
                     for &i in rest {
-                        self.found.robtargets[i].usages.push(usage.clone());
+                        push_usage(&mut self.found.robtargets[i].usages, usage.clone());
                     }
-                    self.found.robtargets[last].usages.push(usage);
+                    push_usage(&mut self.found.robtargets[last].usages, usage);
                 } else if self.found.decls[d].type_name == "robtarget" {
                     // An element of an array of names, by a literal index: the usage is the
                     // named data's (not every element's: that is quadratic in the array).
@@ -1184,9 +1204,9 @@ impl<'a> Builder<'a> {
         let sel = self.rt_of[d].clone();
         if let Some((&last, rest)) = sel.split_last() {
             for &i in rest {
-                self.found.robtargets[i].usages.push(usage.clone());
+                push_usage(&mut self.found.robtargets[i].usages, usage.clone());
             }
-            self.found.robtargets[last].usages.push(usage);
+            push_usage(&mut self.found.robtargets[last].usages, usage);
         } else {
             self.found.declaration_usages.push((d, usage));
         }

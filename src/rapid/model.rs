@@ -99,6 +99,16 @@ pub struct Declaration {
     pub span: Span,
 }
 
+/// Pushes `usage` onto a target's usages. Most targets have one usage: the first push
+/// allocates room for exactly one (`Vec::push` would make room for four, ~700 bytes per
+/// target), later ones double as usual.
+pub(crate) fn push_usage(usages: &mut Vec<Usage>, usage: Usage) {
+    if usages.len() == usages.capacity() {
+        usages.reserve_exact(usages.len().max(1));
+    }
+    usages.push(usage);
+}
+
 /// Which argument of an instruction a target is.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum TargetRole {
@@ -643,7 +653,7 @@ impl Program {
     /// Adds a usage to a robtarget literal (the task linker, [`crate::rapid::task`]).
     pub(crate) fn add_usage(&mut self, target: usize, usage: Usage) {
         if let Some(t) = self.robtargets.get_mut(target) {
-            t.usages.push(usage);
+            push_usage(&mut t.usages, usage);
         }
     }
 

@@ -10,7 +10,9 @@
 //! and from an array to the data its elements are initialised from. The graph is walked to a
 //! fixed point, so chains of assignments are followed (and cycles end).
 
+use super::extract::{Caseless, Fnv};
 use super::model::{Program, Scope, Usage};
+use std::hash::BuildHasherDefault;
 use std::collections::{HashMap, HashSet, VecDeque};
 
 /// What [`link`] did.
@@ -28,23 +30,6 @@ type Node = (usize, usize);
 /// Links the modules of one task (see the module docs): afterwards every robtarget literal
 /// carries the usages of the moves that reach it, directly or through other data.
 pub fn link(programs: &mut [Program]) -> LinkReport {
-    // Global names of the task: module-level, not LOCAL.
-    let mut global: HashMap<String, Node> = HashMap::new();
-    for (m, p) in programs.iter().enumerate() {
-        for (d, decl) in p.declarations().iter().enumerate() {
-            if decl.routine.is_none() && decl.scope != Scope::Local {
-                global
-                    .entry(decl.name.to_ascii_lowercase())
-                    .or_insert((m, d));
-            }
-        }
-    }
-    let resolve = |m: usize, decl: Option<usize>, name: &str| -> Option<Node> {
-        match decl {
-            Some(d) => Some((m, d)),
-            None => global.get(&name.to_ascii_lowercase()).copied(),
-        }
-    };
     let mut report = LinkReport::default();
     // Every usage once, in a pool; the sets below hold indices into it, so that a usage that
     // reaches 10^5 literals (a move through an array of names) is not compared 10^5 times
@@ -52,145 +37,190 @@ pub fn link(programs: &mut [Program]) -> LinkReport {
     let mut pool = UsagePool::default();
     // Usages each declaration receives from outside its own literals.
     let mut incoming: HashMap<Node, Vec<u32>, NodeHash> = HashMap::default();
-    // Usages each declaration has (its literals' own, plus incoming), for propagation.
-    let mut has: HashMap<Node, IdSet, NodeHash> = HashMap::default();
-    let mut edges: HashMap<Node, Vec<Node>, NodeHash> = HashMap::default();
-    for (m, p) in programs.iter().enumerate() {
-        for t in p.robtargets() {
-            if let Some(d) = t.declaration {
-                let e = has.entry((m, d)).or_default();
-                for u in &t.usages {
-                    if u.role.is_motion() {
-                        e.insert(pool.id(u));
-                    }
+    {
+        let programs: &[Program] = programs;
+        // Global names of the task: module-level, not LOCAL (borrowed, compared ignoring case).
+        let mut global: HashMap<Caseless<'_>, Node, BuildHasherDefault<Fnv>> = HashMap::default();
+        for (m, p) in programs.iter().enumerate() {
+            for (d, decl) in p.declarations().iter().enumerate() {
+                if decl.routine.is_none() && decl.scope != Scope::Local {
+                    global
+                        .entry(Caseless(decl.name.as_bytes()))
+                        .or_insert((m, d));
                 }
             }
         }
-        for (d, u) in p.declaration_usages() {
-            let id = pool.id(u);
-            has.entry((m, *d)).or_default().insert(id);
-        }
-        for (name, u) in p.unresolved_usages() {
-            if !u.role.is_motion() {
-                continue;
+        let resolve = |m: usize, decl: Option<usize>, name: &str| -> Option<Node> {
+            match decl {
+                Some(d) => Some((m, d)),
+                None => global.get(&Caseless(name.as_bytes())).copied(),
             }
-            match resolve(m, None, name) {
-                Some(node) if node.0 != m => {
-                    let id = pool.id(u);
-                    if has.entry(node).or_default().insert(id) {
-                        incoming.entry(node).or_default().push(id);
-                    }
-                }
-                Some(_) => {}
-                None => report
-                    .undeclared
-                    .push((p.file().to_string(), name.clone(), u.line)),
-            }
-        }
-        for l in p.data_links() {
-            if let (Some(a), Some(b)) = (
-                resolve(m, l.from_decl, &l.from),
-                resolve(m, l.to_decl, &l.to),
-            ) && a != b
-            {
-                edges.entry(a).or_default().push(b);
-            }
-        }
-    }
-    // Propagate along the edges to a fixed point.
-    let mut queue: VecDeque<Node> = has.keys().copied().collect();
-    let mut queued: HashSet<Node, NodeHash> = queue.iter().copied().collect();
-    while let Some(a) = queue.pop_front() {
-        queued.remove(&a);
-        let Some(targets) = edges.get(&a) else {
-            continue;
         };
-        let from = has.get(&a).map(|s| s.order.clone()).unwrap_or_default();
-        for &b in targets {
-            let mut changed = false;
-            let e = has.entry(b).or_default();
-            for &u in &from {
-                if e.insert(u) {
-                    incoming.entry(b).or_default().push(u);
-                    changed = true;
+        // Usages each declaration has (its literals' own, plus incoming), for propagation.
+        let mut has: HashMap<Node, IdSet, NodeHash> = HashMap::default();
+        let mut edges: HashMap<Node, Vec<Node>, NodeHash> = HashMap::default();
+        for (m, p) in programs.iter().enumerate() {
+            for t in p.robtargets() {
+                if let Some(d) = t.declaration {
+                    // (An entry for every declaration, even without usages: the map's
+                    // iteration order, which orders the propagation, stays as it was.)
+                    let e = has.entry((m, d)).or_default();
+                    for u in &t.usages {
+                        if u.role.is_motion() {
+                            e.insert(pool.id(u));
+                        }
+                    }
                 }
             }
-            if changed && queued.insert(b) {
-                queue.push_back(b);
+            for (d, u) in p.declaration_usages() {
+                let id = pool.id(u);
+                has.entry((m, *d)).or_default().insert(id);
+            }
+            for (name, u) in p.unresolved_usages() {
+                if !u.role.is_motion() {
+                    continue;
+                }
+                match resolve(m, None, name) {
+                    Some(node) if node.0 != m => {
+                        let id = pool.id(u);
+                        if has.entry(node).or_default().insert(id) {
+                            incoming.entry(node).or_default().push(id);
+                        }
+                    }
+                    Some(_) => {}
+                    None => report
+                        .undeclared
+                        .push((p.file().to_string(), name.clone(), u.line)),
+                }
+            }
+            for l in p.data_links() {
+                if let (Some(a), Some(b)) = (
+                    resolve(m, l.from_decl, &l.from),
+                    resolve(m, l.to_decl, &l.to),
+                ) && a != b
+                {
+                    edges.entry(a).or_default().push(b);
+                }
+            }
+        }
+        drop(global);
+        // Propagate along the edges to a fixed point (only nodes with edges pass usages on).
+        let mut queue: VecDeque<Node> = has
+            .keys()
+            .copied()
+            .filter(|k| edges.contains_key(k))
+            .collect();
+        let mut queued: HashSet<Node, NodeHash> = queue.iter().copied().collect();
+        while let Some(a) = queue.pop_front() {
+            queued.remove(&a);
+            let Some(targets) = edges.get(&a) else {
+                continue;
+            };
+            let from = has.get(&a).map(|s| s.order.clone()).unwrap_or_default();
+            for &b in targets {
+                let mut changed = false;
+                let e = has.entry(b).or_default();
+                for &u in &from {
+                    if e.insert(u) {
+                        incoming.entry(b).or_default().push(u);
+                        changed = true;
+                    }
+                }
+                if changed && queued.insert(b) {
+                    queue.push_back(b);
+                }
             }
         }
     }
     // Hand the incoming usages to the literals of each declaration.
     for (m, p) in programs.iter_mut().enumerate() {
-        let adds: Vec<(usize, Usage)> = p
-            .robtargets()
-            .iter()
-            .enumerate()
-            .filter_map(|(i, t)| t.declaration.map(|d| (i, d, t)))
-            .flat_map(|(i, d, t)| {
-                let own: HashSet<u32> = t.usages.iter().filter_map(|u| pool.get(u)).collect();
-                let pool = &pool;
+        let mut adds: Vec<(usize, u32)> = Vec::new();
+        for (i, t) in p.robtargets().iter().enumerate() {
+            let Some(incoming) = t.declaration.and_then(|d| incoming.get(&(m, d))) else {
+                continue;
+            };
+            let mut own = IdSet::default();
+            for id in t.usages.iter().filter_map(|u| pool.get(u)) {
+                own.insert(id);
+            }
+            adds.extend(
                 incoming
-                    .get(&(m, d))
-                    .into_iter()
-                    .flatten()
-                    .filter(move |u| !own.contains(u))
-                    .map(move |&u| (i, pool.usages[u as usize].clone()))
-            })
-            .collect();
+                    .iter()
+                    .filter(|&&u| !own.contains(u))
+                    .map(|&u| (i, u)),
+            );
+        }
         report.usages_added += adds.len();
         for (i, u) in adds {
-            p.add_usage(i, u);
+            p.add_usage(i, pool.usages[u as usize].clone());
         }
     }
     report
 }
 
-/// What makes two usages the same one: the instruction statement (line, span, text) and the
-/// target's role in it.
-type UsageKey = (
-    usize,
-    super::Span,
-    super::model::TargetRole,
-    String,
-    Option<String>,
-    Option<String>,
-    Option<String>,
-    Option<usize>,
-);
-
-fn key(u: &Usage) -> UsageKey {
-    (
-        u.line,
-        u.span,
-        u.role,
-        u.instruction.clone(),
-        u.tool.clone(),
-        u.wobj.clone(),
-        u.via.clone(),
-        u.conf_off_line,
-    )
+/// Two usages are the same one when they come from the same instruction statement (line,
+/// span, text) and the target has the same role in it.
+fn same_usage(a: &Usage, b: &Usage) -> bool {
+    a.line == b.line
+        && a.span == b.span
+        && a.role == b.role
+        && a.instruction == b.instruction
+        && a.tool == b.tool
+        && a.wobj == b.wobj
+        && a.via == b.via
+        && a.conf_off_line == b.conf_off_line
 }
+
+/// No next id in [`UsagePool::next`].
+const NONE: u32 = u32::MAX;
 
 /// Every distinct usage of the task once.
 #[derive(Default)]
 struct UsagePool {
     usages: Vec<Usage>,
-    ids: HashMap<UsageKey, u32>,
+    /// (line, span, role) → the first usage id with that statement and role.
+    ids: HashMap<(usize, super::Span, super::model::TargetRole), u32, NodeHash>,
+    /// Id → the next id with the same (line, span, role) but other texts ([`NONE`]: none).
+    next: Vec<u32>,
 }
 
 impl UsagePool {
     fn id(&mut self, u: &Usage) -> u32 {
         let n = self.usages.len() as u32;
-        let id = *self.ids.entry(key(u)).or_insert(n);
-        if id == n {
-            self.usages.push(u.clone());
+        match self.ids.entry((u.line, u.span, u.role)) {
+            std::collections::hash_map::Entry::Vacant(e) => {
+                e.insert(n);
+            }
+            std::collections::hash_map::Entry::Occupied(e) => {
+                let mut i = *e.get();
+                loop {
+                    if same_usage(&self.usages[i as usize], u) {
+                        return i;
+                    }
+                    match self.next[i as usize] {
+                        NONE => break,
+                        j => i = j,
+                    }
+                }
+                self.next[i as usize] = n;
+            }
         }
-        id
+        self.usages.push(u.clone());
+        self.next.push(NONE);
+        n
     }
 
     fn get(&self, u: &Usage) -> Option<u32> {
-        self.ids.get(&key(u)).copied()
+        let mut i = *self.ids.get(&(u.line, u.span, u.role))?;
+        loop {
+            if same_usage(&self.usages[i as usize], u) {
+                return Some(i);
+            }
+            match self.next[i as usize] {
+                NONE => return None,
+                j => i = j,
+            }
+        }
     }
 }
 
@@ -203,6 +233,13 @@ struct IdSet {
 }
 
 impl IdSet {
+    fn contains(&self, id: u32) -> bool {
+        match &self.set {
+            Some(set) => set.contains(&id),
+            None => self.order.contains(&id),
+        }
+    }
+
     fn insert(&mut self, id: u32) -> bool {
         let new = match &mut self.set {
             Some(set) => set.insert(id),
