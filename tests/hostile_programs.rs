@@ -125,7 +125,7 @@ fn assignment_cycles_end_and_long_chains_are_followed() {
     let rts = p[0].robtargets();
     assert_eq!(rts.len(), 1);
     assert_eq!(rts[0].usages.len(), 1);
-    assert_eq!(rts[0].usages[0].instruction, "MoveL");
+    assert_eq!(&*rts[0].usages[0].instruction, "MoveL");
 }
 
 #[test]

@@ -136,7 +136,7 @@ fn waam_test_v3_pose_moves_are_reported_but_targets_are_read() {
         }
     )));
     let arc = &program.robtargets()[0];
-    assert_eq!(arc.usages[0].instruction, "ArcLStart");
+    assert_eq!(&*arc.usages[0].instruction, "ArcLStart");
     assert_eq!(arc.usages[0].tool.as_deref(), Some("tWeldgun"));
 }
 
@@ -171,11 +171,7 @@ fn weld_program_usages_and_runtime_changes() {
         .find(|u| u.line == 1845)
         .expect("MoveJ at line 1845");
     assert_eq!(
-        (
-            mv.instruction.as_str(),
-            mv.tool.as_deref(),
-            mv.wobj.as_deref()
-        ),
+        (&*mv.instruction, mv.tool.as_deref(), mv.wobj.as_deref()),
         ("MoveJ", Some("tWeldGun"), None)
     );
     assert!(t.changes.iter().any(

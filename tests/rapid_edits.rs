@@ -200,7 +200,7 @@ fn sample_cell_model() {
     );
     assert_eq!(
         pick.tool_wobj_pairs(),
-        vec![(Some("tGrip".to_string()), Some("wTable".to_string()))]
+        vec![(Some("tGrip".into()), Some("wTable".into()))]
     );
     let home = only(&p, "pHome");
     assert!(
@@ -234,7 +234,7 @@ fn sample_cell_model() {
     assert_eq!(p.tools().len(), 2);
     assert_eq!(p.tool("tgun").map(|t| t.usages.len()), Some(7));
     assert_eq!(p.wobj("wTable").map(|w| w.ufprog), Some(true));
-    assert_eq!(p.jointtargets()[0].usages[0].instruction, "MoveAbsJ");
+    assert_eq!(&*p.jointtargets()[0].usages[0].instruction, "MoveAbsJ");
     let d = p
         .declarations()
         .iter()

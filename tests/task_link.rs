@@ -58,10 +58,7 @@ fn snakes_and_ladders_targets_are_reached_through_arrays_and_assignments() {
     for t in &used {
         assert_eq!(
             t.tool_wobj_pairs(),
-            vec![(
-                Some("ServoGripperTCP".to_string()),
-                Some("Board".to_string())
-            )],
+            vec![(Some("ServoGripperTCP".into()), Some("Board".into()))],
             "{}",
             t.label()
         );

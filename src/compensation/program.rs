@@ -601,6 +601,7 @@ pub(crate) fn payload_compensators(
         .robtargets()
         .iter()
         .flat_map(|t| t.tool_wobj_pairs().into_iter().filter_map(|(t, _)| t))
+        .map(|t| t.to_string())
         .chain(opts.default_tool.clone())
         .collect();
     names.sort_by_key(|n| n.to_ascii_lowercase());
@@ -723,7 +724,7 @@ pub(crate) fn resolve(
     // Usually every move uses the target with one tool/wobj pair: check that without building
     // the list of pairs.
     let mut motions = target.usages.iter().filter(|u| u.role.is_motion());
-    let same = |a: &Option<String>, b: &Option<String>| match (a, b) {
+    let same = |a: &Option<std::sync::Arc<str>>, b: &Option<std::sync::Arc<str>>| match (a, b) {
         (Some(a), Some(b)) => a.eq_ignore_ascii_case(b),
         (None, None) => true,
         _ => false,
@@ -748,7 +749,7 @@ pub(crate) fn resolve(
             }
         },
         [(t, w)] => match t {
-            Some(t) => (t.clone(), w.clone()),
+            Some(t) => (t.to_string(), w.as_deref().map(str::to_string)),
             None => {
                 return Err((
                     Status::Failed,

@@ -16,7 +16,7 @@
 
 use std::collections::HashMap;
 use std::hash::{BuildHasherDefault, Hash, Hasher};
-use std::sync::OnceLock;
+use std::sync::{Arc, OnceLock};
 
 use super::error::{Location, RapidError, SyntaxProblem, decode_text};
 use super::instructions::{self, RUNTIME_FUNCTIONS};
@@ -146,6 +146,9 @@ struct Builder<'a> {
     element_links: HashMap<(usize, Vec<usize>), usize>,
     /// `ConfL\Off` / `ConfJ\Off` in force (their lines), in the routine being read.
     conf: ConfState,
+    /// Texts of usages (instruction, tool, work object, function) by their source bytes: one
+    /// shared allocation per distinct text.
+    texts: HashMap<&'a [u8], Arc<str>, BuildHasherDefault<Fnv>>,
 }
 
 /// Configuration monitoring switches read so far in one routine (source order).
@@ -268,7 +271,7 @@ enum TargetRef {
     },
     Inline(usize),
     Via {
-        function: String,
+        function: &'static str,
         inner: Box<TargetRef>,
         /// Literal `dx, dy, dz` (mm) of `Offs`/`RelTool`, when they are plain numbers.
         displacement_mm: Option<[f64; 3]>,
@@ -442,6 +445,16 @@ fn bool_item(src: &[u8], item: &Item) -> Option<bool> {
 }
 
 impl<'a> Builder<'a> {
+    /// The shared text of `bytes` (decoded as [`decode_text`] does).
+    fn intern(&mut self, bytes: &'a [u8]) -> Arc<str> {
+        if let Some(t) = self.texts.get(bytes) {
+            return t.clone();
+        }
+        let t: Arc<str> = Arc::from(decode_text(bytes));
+        self.texts.insert(bytes, t.clone());
+        t
+    }
+
     fn run(&mut self, s: &Stream<'a>, lines: &LineIndex) {
         // At most this many robtarget literals: reserving avoids regrowing
         // (and copying) the large `RobTarget`s.
@@ -886,7 +899,7 @@ impl<'a> Builder<'a> {
                         None
                     };
                     return TargetRef::Via {
-                        function: (*f).to_string(),
+                        function: f,
                         inner: Box::new(inner),
                         displacement_mm,
                     };
@@ -1001,11 +1014,11 @@ impl<'a> Builder<'a> {
             .find(|(n, _)| s.is_kw(*n, "wobj"))
             .and_then(|(_, v)| *v);
         let synchronised = args.optional.iter().any(|(n, _)| s.is_kw(*n, "id"));
-        let instr = decode_text(name);
+        let instr = self.intern(name);
         let line = lines.line(s.span(st.start).start);
-        let tool_text = tool.map(|(a, b)| text_of(s, a, b));
-        let wobj_text = wobj.map(|(a, b)| text_of(s, a, b));
-        let usage = |role: TargetRole, via: Option<String>, displacement_mm| Usage {
+        let tool_text = tool.map(|(a, b)| self.intern(s.range_span(a, b).slice(s.src)));
+        let wobj_text = wobj.map(|(a, b)| self.intern(s.range_span(a, b).slice(s.src)));
+        let usage = |role: TargetRole, via: Option<Arc<str>>, displacement_mm| Usage {
             instruction: instr.clone(),
             role,
             line,
@@ -1030,7 +1043,7 @@ impl<'a> Builder<'a> {
                     self.attach(s, st, name_at, &index, usage(role, None, None));
                     if role == TargetRole::SearchPoint {
                         let change = RuntimeChange::SearchResult {
-                            instruction: instr.clone(),
+                            instruction: instr.to_string(),
                             line,
                         };
                         self.change(s, st, name_at, &index, change);
@@ -1042,7 +1055,11 @@ impl<'a> Builder<'a> {
                     displacement_mm,
                 } => {
                     if let TargetRef::Named { name_at, index } = *inner {
-                        let u = usage(role, Some(function), displacement_mm);
+                        let u = usage(
+                            role,
+                            Some(self.intern(function.as_bytes())),
+                            displacement_mm,
+                        );
                         self.attach(s, st, name_at, &index, u);
                     }
                 }
@@ -1120,7 +1137,7 @@ impl<'a> Builder<'a> {
             self.problems.push((
                 agg.span,
                 SyntaxProblem::PoseForRobtarget {
-                    instruction: usage.instruction.clone(),
+                    instruction: usage.instruction.to_string(),
                 },
             ));
             return;

@@ -21,12 +21,12 @@ fn pose_json(p: &Pose) -> Value {
 
 fn usage_json(u: &Usage) -> Value {
     json!({
-        "instruction": u.instruction,
+        "instruction": &*u.instruction,
         "line": u.line,
         "role": format!("{:?}", u.role),
-        "tool": u.tool,
-        "wobj": u.wobj,
-        "via": u.via,
+        "tool": u.tool.as_deref(),
+        "wobj": u.wobj.as_deref(),
+        "via": u.via.as_deref(),
     })
 }
 

@@ -8,7 +8,7 @@
 //! make a static correction unsafe.
 
 use std::fmt;
-use std::sync::OnceLock;
+use std::sync::{Arc, OnceLock};
 
 use super::error::{Location, RapidError};
 use super::lexer::{LineIndex, Span, Token};
@@ -138,8 +138,9 @@ impl TargetRole {
 /// One use of a target (or tool, work object) by an instruction.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Usage {
-    /// Instruction name as written (`MoveL`).
-    pub instruction: String,
+    /// Instruction name as written (`MoveL`). The texts of a usage are shared by every
+    /// usage of the program that has the same one (one allocation per distinct text).
+    pub instruction: Arc<str>,
     /// Which argument.
     pub role: TargetRole,
     /// Line of the instruction.
@@ -147,11 +148,11 @@ pub struct Usage {
     /// Span of the whole instruction statement.
     pub span: Span,
     /// Tool argument text (`tool0`, `tGun{2}`), if found.
-    pub tool: Option<String>,
+    pub tool: Option<Arc<str>>,
     /// `\WObj:=` argument text; `None` means `wobj0` (world).
-    pub wobj: Option<String>,
+    pub wobj: Option<Arc<str>>,
     /// Function the target is passed through (`Offs`, `RelTool`), if any.
-    pub via: Option<String>,
+    pub via: Option<Arc<str>>,
     /// The literal displacement `dx, dy, dz` (mm) of `Offs(p, dx, dy, dz)` or
     /// `RelTool(p, dx, dy, dz)` (without `\Rx`/`\Ry`/`\Rz`); `None` when `via` is `None` or its
     /// arguments are not plain numbers.
@@ -338,9 +339,9 @@ impl RobTarget {
 
     /// Distinct (tool, wobj) pairs of the motion usages, in first-use order;
     /// a `None` wobj means `wobj0`.
-    pub fn tool_wobj_pairs(&self) -> Vec<(Option<String>, Option<String>)> {
+    pub fn tool_wobj_pairs(&self) -> Vec<(Option<Arc<str>>, Option<Arc<str>>)> {
         // Usually every move uses one pair: say so without lowercasing every name.
-        let same = |a: &Option<String>, b: &Option<String>| match (a, b) {
+        let same = |a: &Option<Arc<str>>, b: &Option<Arc<str>>| match (a, b) {
             (Some(a), Some(b)) => a.eq_ignore_ascii_case(b),
             (None, None) => true,
             _ => false,
@@ -357,7 +358,7 @@ impl RobTarget {
             }
             Some(_) => {}
         }
-        let mut pairs: Vec<(Option<String>, Option<String>)> = Vec::new();
+        let mut pairs: Vec<(Option<Arc<str>>, Option<Arc<str>>)> = Vec::new();
         for u in self.usages.iter().filter(|u| u.role.is_motion()) {
             let key = (
                 u.tool.as_ref().map(|t| t.to_ascii_lowercase()),
@@ -710,7 +711,7 @@ impl Program {
         for u in &target.usages {
             if let Some(via) = &u.via {
                 let c = RuntimeChange::Offset {
-                    function: via.clone(),
+                    function: via.to_string(),
                     line: u.line,
                 };
                 if !target.changes.contains(&c) {

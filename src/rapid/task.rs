@@ -12,8 +12,8 @@
 
 use super::extract::{Caseless, Fnv};
 use super::model::{Program, Scope, Usage};
-use std::hash::BuildHasherDefault;
 use std::collections::{HashMap, HashSet, VecDeque};
+use std::hash::BuildHasherDefault;
 
 /// What [`link`] did.
 #[derive(Debug, Clone, Default, PartialEq)]
