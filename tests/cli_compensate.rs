@@ -89,7 +89,7 @@ fn differs_only_in_numbers(src: &[u8], out: &[u8], name: &str) -> usize {
                 .iter()
                 .chain(&t.rot)
                 .chain(&t.robconf)
-                .map(|n| n.span)
+                .map(|n| n.span())
                 .collect::<Vec<_>>()
         })
         .collect();

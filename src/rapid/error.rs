@@ -137,6 +137,13 @@ pub enum SyntaxProblem {
         /// The limit.
         limit: usize,
     },
+    /// The file is larger than [`crate::rapid::model::MAX_SOURCE_BYTES`].
+    TooLarge {
+        /// Its size in bytes.
+        len: usize,
+        /// The limit.
+        limit: usize,
+    },
     /// A pose `[[x,y,z],[q1,q2,q3,q4]]` is given where an instruction needs a robtarget.
     PoseForRobtarget {
         /// The instruction (as written).
@@ -189,6 +196,9 @@ impl SyntaxProblem {
             SyntaxProblem::NestingTooDeep { limit } => format!(
                 "brackets nested more than {limit} levels deep (the limit of rapidfix's RAPID parser)"
             ),
+            SyntaxProblem::TooLarge { len, limit } => format!(
+                "the file is {len} bytes, more than the {limit} bytes rapidfix's RAPID parser reads"
+            ),
             SyntaxProblem::PoseForRobtarget { instruction } => format!(
                 "{instruction} needs a robtarget [[x,y,z],[q1,q2,q3,q4],[cf1,cf4,cf6,cfx],[eax_a,...,eax_f]] but was given a pose (2 components)"
             ),
@@ -221,6 +231,9 @@ impl SyntaxProblem {
             }
             SyntaxProblem::NestingTooDeep { .. } => {
                 "no RAPID data or expression needs this depth: the file is generated wrongly or not RAPID; flatten the expression"
+            }
+            SyntaxProblem::TooLarge { .. } => {
+                "a RAPID module of 4 GiB is not a controller program: split it into modules"
             }
             SyntaxProblem::PoseForRobtarget { .. } => {
                 "add the configuration and external axes, e.g. [[x,y,z],[q1,q2,q3,q4],[0,0,0,0],[9E9,9E9,9E9,9E9,9E9,9E9]]"

@@ -32,6 +32,27 @@ type Problem = (Span, SyntaxProblem);
 
 /// Parses `src` into a [`Program`], collecting every problem found.
 pub(crate) fn build(file: &str, src: Vec<u8>) -> (Program, Vec<RapidError>) {
+    build_within(file, src, super::model::MAX_SOURCE_BYTES)
+}
+
+/// [`build`] for sources of at most `limit` bytes; a larger one is a [`SyntaxProblem::TooLarge`]
+/// at its first byte and a program without targets (it still writes back byte for byte).
+fn build_within(file: &str, src: Vec<u8>, limit: usize) -> (Program, Vec<RapidError>) {
+    if src.len() > limit {
+        let lines = LineIndex::new(&src);
+        let problem = SyntaxProblem::TooLarge {
+            len: src.len(),
+            limit,
+        };
+        let error = RapidError::Syntax {
+            loc: Box::new(Location::new(file, &src, &lines, Span::new(0, 0))),
+            problem,
+        };
+        return (
+            program(file, src, lines, Found::default(), Vec::new()),
+            vec![error],
+        );
+    }
     let mut lines = LineIndex::from_tokens();
     let mut lexer = Lexer::new(&src);
     let mut comments = Vec::new();
@@ -70,7 +91,17 @@ pub(crate) fn build(file: &str, src: Vec<u8>) -> (Program, Vec<RapidError>) {
             problem,
         })
         .collect();
-    let program = Program {
+    (program(file, src, lines, found, commented), errors)
+}
+
+fn program(
+    file: &str,
+    src: Vec<u8>,
+    lines: LineIndex,
+    found: Found,
+    commented: Vec<Span>,
+) -> Program {
+    Program {
         file: file.to_string(),
         source: src,
         tokens: OnceLock::new(),
@@ -87,8 +118,7 @@ pub(crate) fn build(file: &str, src: Vec<u8>) -> (Program, Vec<RapidError>) {
         declaration_usages: found.declaration_usages,
         links: found.links,
         has_endmodule: found.has_endmodule,
-    };
-    (program, errors)
+    }
 }
 
 /// What the builder extracts: the data model of the [`Program`].
@@ -319,10 +349,7 @@ fn text_of(s: &Stream, a: usize, b: usize) -> String {
 
 fn num_item(item: &Item) -> Option<Num> {
     match item {
-        Item::Number(v, span) => Some(Num {
-            value: *v,
-            span: *span,
-        }),
+        Item::Number(v, span) => Num::new(*v, *span),
         _ => None,
     }
 }
@@ -355,10 +382,7 @@ fn nums<const N: usize>(
             },
         ));
     }
-    let mut out = [Num {
-        value: 0.0,
-        span: Span::default(),
-    }; N];
+    let mut out = [Num::default(); N];
     for (slot, it) in out.iter_mut().zip(agg.items()) {
         *slot = num_item(&it).ok_or_else(|| {
             (
@@ -1535,4 +1559,26 @@ fn is_identifier(text: &[u8]) -> bool {
     let mut it = text.iter();
     matches!(it.next(), Some(c) if c.is_ascii_alphabetic())
         && it.all(|c| c.is_ascii_alphanumeric() || *c == b'_')
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_source_beyond_the_limit_is_a_located_error_and_round_trips() {
+        let src = b"MODULE m\r\n  CONST robtarget p := [[1,2,3],[1,0,0,0],[0,0,0,0],[9E9,9E9,9E9,9E9,9E9,9E9]];\r\nENDMODULE\r\n";
+        let (p, errors) = build_within("big.mod", src.to_vec(), 20);
+        assert_eq!(errors.len(), 1);
+        let text = errors[0].to_string();
+        assert!(
+            text.starts_with("big.mod:1:1: the file is 102 bytes, more than the 20 bytes"),
+            "{text}"
+        );
+        assert!(p.robtargets().is_empty());
+        assert_eq!(p.to_bytes(), src.to_vec());
+        let (p, errors) = build_within("big.mod", src.to_vec(), src.len());
+        assert!(errors.is_empty());
+        assert_eq!(p.robtargets()[0].trans[2].span().slice(src), b"3");
+    }
 }

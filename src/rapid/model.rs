@@ -19,17 +19,39 @@ use super::lexer::{LineIndex, Span, Token};
 /// 1e-5 flags real mistakes without that noise.
 pub const QUATERNION_NORM_TOLERANCE: f64 = 1e-5;
 
+/// Largest source, in bytes, that [`crate::rapid::parse`] reads: offsets are stored as `u32`
+/// in the model (a robtarget's 17 numbers in 16 bytes each instead of 24). A larger file is a
+/// located error ([`super::SyntaxProblem::TooLarge`]), never a wrong offset.
+pub const MAX_SOURCE_BYTES: usize = u32::MAX as usize;
+
 /// One literal number in the source: its value and the span of its text,
 /// including a leading `-`/`+` sign when the number is an aggregate component.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct Num {
     /// The value as written.
     pub value: f64,
-    /// Bytes of the number text, sign included.
-    pub span: Span,
+    /// First byte of the number text, sign included.
+    start: u32,
+    /// One past its last byte.
+    end: u32,
 }
 
 impl Num {
+    /// A number of `value` written at `span`; `None` when the span ends past
+    /// [`MAX_SOURCE_BYTES`] (the parser refuses such sources first).
+    pub fn new(value: f64, span: Span) -> Option<Num> {
+        Some(Num {
+            value,
+            start: u32::try_from(span.start).ok()?,
+            end: u32::try_from(span.end).ok()?,
+        })
+    }
+
+    /// Bytes of the number text, sign included.
+    pub fn span(&self) -> Span {
+        Span::new(self.start as usize, self.end as usize)
+    }
+
     /// True for the 9E9 "axis not connected" marker (any spelling).
     pub fn is_unconnected_axis(&self) -> bool {
         (self.value - 9e9).abs() < 1.0

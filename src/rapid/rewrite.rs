@@ -271,7 +271,7 @@ fn number_edit_read_back(num: &Num, new: f64, decimals: usize) -> (Option<Edit>,
     };
     let half_step = 0.5 * 10f64.powi(-(decimals as i32));
     if (written - num.value).abs() > half_step {
-        (Some(Edit::new(num.span, text)), written)
+        (Some(Edit::new(num.span(), text)), written)
     } else {
         (None, num.value)
     }
