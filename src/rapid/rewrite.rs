@@ -22,7 +22,7 @@ pub struct Edit {
     /// Bytes replaced.
     pub span: Span,
     /// Replacement text (ASCII for numbers).
-    pub text: String,
+    text: EditText,
 }
 
 impl Edit {
@@ -30,8 +30,56 @@ impl Edit {
     pub fn new(span: Span, text: impl Into<String>) -> Edit {
         Edit {
             span,
-            text: text.into(),
+            text: EditText::from(text.into().as_str()),
         }
+    }
+
+    /// The replacement text.
+    pub fn text(&self) -> &str {
+        self.text.as_str()
+    }
+}
+
+/// Bytes an [`EditText`] holds without a heap allocation: every number [`fixed_by_integers`]
+/// writes (at most a sign, 16 digits and a point).
+const INLINE_TEXT: usize = 22;
+
+/// The text of an [`Edit`]: short texts (the numbers of a compensated target, 7 to 11 per
+/// target) inline, so an edit is 40 bytes and no allocation; longer ones on the heap.
+#[derive(Clone, PartialEq, Eq)]
+enum EditText {
+    Inline { len: u8, bytes: [u8; INLINE_TEXT] },
+    Heap(Box<str>),
+}
+
+impl EditText {
+    fn as_str(&self) -> &str {
+        match self {
+            // Always the bytes of a whole `&str` (see `From`): valid UTF-8.
+            EditText::Inline { len, bytes } => {
+                std::str::from_utf8(&bytes[..usize::from(*len)]).unwrap_or_default()
+            }
+            EditText::Heap(s) => s,
+        }
+    }
+}
+
+impl From<&str> for EditText {
+    fn from(s: &str) -> EditText {
+        match u8::try_from(s.len()) {
+            Ok(len) if s.len() <= INLINE_TEXT => {
+                let mut bytes = [0; INLINE_TEXT];
+                bytes[..s.len()].copy_from_slice(s.as_bytes());
+                EditText::Inline { len, bytes }
+            }
+            _ => EditText::Heap(s.into()),
+        }
+    }
+}
+
+impl std::fmt::Debug for EditText {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        std::fmt::Debug::fmt(self.as_str(), f)
     }
 }
 
@@ -41,7 +89,7 @@ impl Edit {
 pub fn apply_edits(src: &[u8], edits: &[Edit]) -> Result<Vec<u8>, RapidError> {
     let mut sorted: Vec<&Edit> = edits.iter().collect();
     sorted.sort_by_key(|e| (e.span.start, e.span.end));
-    let extra: usize = sorted.iter().map(|e| e.text.len()).sum();
+    let extra: usize = sorted.iter().map(|e| e.text().len()).sum();
     let mut out = Vec::with_capacity(src.len() + extra);
     let mut pos = 0;
     let mut prev: Option<Span> = None;
@@ -61,7 +109,7 @@ pub fn apply_edits(src: &[u8], edits: &[Edit]) -> Result<Vec<u8>, RapidError> {
             });
         }
         out.extend_from_slice(&src[pos..e.span.start]);
-        out.extend_from_slice(e.text.as_bytes());
+        out.extend_from_slice(e.text().as_bytes());
         pos = e.span.end;
         prev = Some(e.span);
     }
@@ -79,7 +127,7 @@ pub fn format_fixed(v: f64, decimals: usize) -> String {
         return format!("{v:E}");
     }
     if let Some((s, _)) = fixed_by_integers(v, decimals) {
-        return s;
+        return s.as_str().to_string();
     }
     if let Some(s) = shortest_fixed(v, decimals) {
         return s;
@@ -115,7 +163,7 @@ const POW10: [u64; 10] = [
 /// together with the value the text reads back as. `None` for
 /// `|v| >= 1e15` (exponent notation there), a non-finite `v`, or when the
 /// scaled value reaches 2^53.
-fn fixed_by_integers(v: f64, decimals: usize) -> Option<(String, f64)> {
+fn fixed_by_integers(v: f64, decimals: usize) -> Option<(EditText, f64)> {
     let scale = *POW10.get(decimals)?;
     let in_range = v.abs() < 1e15;
     if !in_range {
@@ -187,9 +235,7 @@ fn fixed_by_integers(v: f64, decimals: usize) -> Option<(String, f64)> {
         len += 1 + used;
     }
     // ASCII digits, sign and point only.
-    let text = std::str::from_utf8(&buf[..len])
-        .map(str::to_owned)
-        .unwrap_or_default();
+    let text = EditText::from(std::str::from_utf8(&buf[..len]).unwrap_or_default());
     // Both operands are exact in f64 and the division rounds correctly, so
     // this is what parsing the text gives.
     let magnitude = rounded as f64 / scale as f64;
@@ -260,18 +306,24 @@ pub fn normalize_quaternion(q: [f64; 4], reference: [f64; 4]) -> Option<[f64; 4]
 fn number_edit_read_back(num: &Num, new: f64, decimals: usize) -> (Option<Edit>, f64) {
     let fast = fixed_by_integers(new, decimals)
         // The shortest text reads back as `new` itself.
-        .or_else(|| shortest_fixed(new, decimals).map(|text| (text, new)));
+        .or_else(|| shortest_fixed(new, decimals).map(|text| (EditText::from(text.as_str()), new)));
     let (text, written) = match fast {
         Some(fast) => fast,
         None => {
             let text = format_fixed(new, decimals);
             let written: f64 = text.parse().unwrap_or(new);
-            (text, written)
+            (EditText::from(text.as_str()), written)
         }
     };
     let half_step = 0.5 * 10f64.powi(-(decimals as i32));
     if (written - num.value).abs() > half_step {
-        (Some(Edit::new(num.span(), text)), written)
+        (
+            Some(Edit {
+                span: num.span(),
+                text,
+            }),
+            written,
+        )
     } else {
         (None, num.value)
     }
@@ -465,6 +517,8 @@ mod tests {
                     "{v:e} to {decimals} decimals"
                 );
                 if let Some((text, written)) = fixed_by_integers(v, decimals) {
+                    let text = text.as_str();
+                    assert!(matches!(EditText::from(text), EditText::Inline { .. }));
                     assert_eq!(text, reference);
                     assert_eq!(Ok(written), text.parse::<f64>(), "{text}");
                 }
