@@ -500,6 +500,13 @@ fn an_eight_task_gantry_backup_reads_and_fails_every_target_on_a_moving_base() {
         );
     }
     assert!(!tmp.path().join("out").exists(), "nothing written");
+    // The tree staged beside DIR while the modules were compensated is gone too.
+    let staged: Vec<String> = std::fs::read_dir(tmp.path())
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .filter(|n| n.contains("rapidfix-tmp"))
+        .collect();
+    assert!(staged.is_empty(), "left beside DIR: {staged:?}");
     args.push("--allow-partial");
     let (code, out, err) = run(&args);
     assert_eq!(code, 0, "{out}{err}");

@@ -9,7 +9,7 @@ use crate::compensate::{
 use anyhow::{Context, Result, bail};
 use rapidfix::compensation::program::{ProgramReport, Status, Summary, compensate_program};
 use rapidfix::{backup, model_file, rapid};
-use std::collections::HashMap;
+use std::collections::{HashMap, HashSet};
 use std::path::{Path, PathBuf};
 
 /// Every file below `root` (no symbolic links followed), sorted.
@@ -44,8 +44,9 @@ struct Done {
     path: PathBuf,
     report: ProgramReport,
     summary: Summary,
-    /// The rewritten module when it differs from the input (computed while nothing has failed,
-    /// or with --allow-partial).
+    /// `--in-place`: the rewritten module when it differs from the input (computed while
+    /// nothing has failed, or with --allow-partial). With --out-dir it is already in the
+    /// staged tree.
     bytes: Option<Vec<u8>>,
     /// Index of its calibration in the specs.
     calibration: usize,
@@ -123,6 +124,14 @@ pub fn run(a: &CompensateArgs) -> Result<u8> {
         .num_threads(a.jobs.unwrap_or(0))
         .build()
         .context("cannot start the worker threads")?;
+    // --out-dir: the new tree is written under a temporary name beside DIR as its modules are
+    // compensated, and renamed to DIR at the end (removed if the run fails or writes nothing).
+    let staging = match (out_dir, &parent) {
+        (Some(d), Some(p)) if !a.dry_run => Some(Staging::new(d, p)?),
+        _ => None,
+    };
+    // Canonical paths of the modules that change.
+    let mut changed: HashSet<PathBuf> = HashSet::new();
     // Each calibration is read once, when a task first needs it.
     let mut loaded: Vec<Option<Loaded>> = specs.iter().map(|_| None).collect();
     // Compensate every module of every task with its calibration, the task's other modules as
@@ -196,12 +205,18 @@ pub fn run(a: &CompensateArgs) -> Result<u8> {
             });
             let summary = report.summary();
             failed += summary.failed;
-            let bytes = if !a.dry_run && (failed == 0 || a.allow_partial) {
-                let bytes = marked(a, &specs[i].path, path, &modules[k], &report)?;
-                (bytes != modules[k].source()).then_some(bytes)
-            } else {
-                None
-            };
+            let mut bytes = None;
+            if !a.dry_run && (failed == 0 || a.allow_partial) {
+                let b = marked(a, &specs[i].path, path, &modules[k], &report)?;
+                if b != modules[k].source() {
+                    let canon = std::fs::canonicalize(path)?;
+                    match &staging {
+                        Some(st) => st.put(&canon_root, &canon, &b)?,
+                        None => bytes = Some(b),
+                    }
+                    changed.insert(canon);
+                }
+            }
             report.edits = Vec::new();
             report.targets.retain(|t| {
                 t.status == Status::Failed || !t.warnings.is_empty() || t.deflection_mm.is_some()
@@ -227,16 +242,18 @@ pub fn run(a: &CompensateArgs) -> Result<u8> {
         );
     }
     let write = !a.dry_run && (failed == 0 || a.allow_partial);
-    let mut changed: HashMap<PathBuf, Vec<u8>> = HashMap::new();
     if write {
-        for d in &mut results {
-            if let Some(bytes) = d.bytes.take() {
-                changed.insert(std::fs::canonicalize(&d.path)?, bytes);
+        match (staging, out_dir) {
+            (Some(st), Some(out_dir)) => st.finish(&canon_root, out_dir, &changed)?,
+            _ => {
+                let mut in_place: HashMap<PathBuf, Vec<u8>> = HashMap::new();
+                for d in &mut results {
+                    if let Some(bytes) = d.bytes.take() {
+                        in_place.insert(std::fs::canonicalize(&d.path)?, bytes);
+                    }
+                }
+                write_in_place(&in_place)?;
             }
-        }
-        match (out_dir, &parent) {
-            (Some(out_dir), Some(parent)) => write_tree(&canon_root, out_dir, parent, &changed)?,
-            _ => write_in_place(&changed)?,
         }
     }
     if a.json {
@@ -256,7 +273,7 @@ pub fn run(a: &CompensateArgs) -> Result<u8> {
                 serde_json::json!({
                     "module": path.display().to_string(),
                     "calibration": specs[*i].path.display().to_string(),
-                    "changed": write && std::fs::canonicalize(path).is_ok_and(|c| changed.contains_key(&c)),
+                    "changed": write && std::fs::canonicalize(path).is_ok_and(|c| changed.contains(&c)),
                     "summary": summary,
                     "failed": failed,
                     "warnings": report.warnings,
@@ -293,7 +310,7 @@ pub fn run(a: &CompensateArgs) -> Result<u8> {
             None => path.clone(),
         });
         let dest = dest.filter(|_| {
-            out_dir.is_some() || std::fs::canonicalize(path).is_ok_and(|c| changed.contains_key(&c))
+            out_dir.is_some() || std::fs::canonicalize(path).is_ok_and(|c| changed.contains(&c))
         });
         // (Whether the tree is written is said once, below.)
         print_text(
@@ -331,52 +348,84 @@ pub fn run(a: &CompensateArgs) -> Result<u8> {
     Ok(if failed > 0 && !a.allow_partial { 3 } else { 0 })
 }
 
-/// The whole tree into a temporary sibling of `out_dir`, then one rename: DIR appears complete
-/// or not at all. Changed modules get their new bytes; every other file is copied.
-fn write_tree(
-    canon_root: &Path,
-    out_dir: &Path,
-    parent: &Path,
-    changed: &HashMap<PathBuf, Vec<u8>>,
-) -> Result<()> {
-    let name = out_dir
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_else(|| "out".into());
-    // What a killed run (kill -9) left beside DIR goes first.
-    for p in rapidfix::output_guard::remove_stale_temporaries(out_dir) {
-        eprintln!(
-            "rapidfix: removed {} (left by a run that was killed)",
-            p.display()
-        );
+/// The new tree of `--out-dir DIR`, staged beside DIR under a temporary name: each changed
+/// module is written there as soon as it is made, so a large backup's rewritten modules are
+/// not all held in memory; [`Staging::finish`] copies every other file byte for byte and
+/// renames the folder to DIR. Dropped unfinished (an error, failed targets without
+/// --allow-partial) it removes itself: DIR stays absent or as it was. What a killed run
+/// (kill -9) left is removed when the next run starts.
+struct Staging {
+    tmp: PathBuf,
+    finished: bool,
+}
+
+impl Staging {
+    fn new(out_dir: &Path, parent: &Path) -> Result<Staging> {
+        for p in rapidfix::output_guard::remove_stale_temporaries(out_dir) {
+            eprintln!(
+                "rapidfix: removed {} (left by a run that was killed)",
+                p.display()
+            );
+        }
+        let name = out_dir
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_else(|| "out".into());
+        let tmp = parent.join(format!(".{name}.rapidfix-tmp-{}", std::process::id()));
+        std::fs::create_dir_all(&tmp)
+            .with_context(|| format!("cannot create {}", tmp.display()))?;
+        Ok(Staging {
+            tmp,
+            finished: false,
+        })
     }
-    let tmp = parent.join(format!(".{name}.rapidfix-tmp-{}", std::process::id()));
-    let result = (|| -> Result<()> {
+
+    /// Writes the new bytes of `file` (canonical, below `canon_root`).
+    fn put(&self, canon_root: &Path, file: &Path, bytes: &[u8]) -> Result<()> {
+        let rel = file.strip_prefix(canon_root).expect("below the root");
+        let dest = self.tmp.join(rel);
+        if let Some(d) = dest.parent() {
+            std::fs::create_dir_all(d).with_context(|| format!("cannot create {}", d.display()))?;
+        }
+        std::fs::write(&dest, bytes).with_context(|| format!("cannot write {}", dest.display()))
+    }
+
+    /// Copies every file of the input tree not in `changed` and renames the tree to `out_dir`.
+    fn finish(
+        mut self,
+        canon_root: &Path,
+        out_dir: &Path,
+        changed: &HashSet<PathBuf>,
+    ) -> Result<()> {
         for f in files_below(canon_root)? {
+            if changed.contains(&f) {
+                continue;
+            }
             let rel = f.strip_prefix(canon_root).expect("below the root");
-            let dest = tmp.join(rel);
+            let dest = self.tmp.join(rel);
             if let Some(d) = dest.parent() {
                 std::fs::create_dir_all(d)
                     .with_context(|| format!("cannot create {}", d.display()))?;
             }
-            match changed.get(&f) {
-                Some(bytes) => std::fs::write(&dest, bytes),
-                None => std::fs::copy(&f, &dest).map(|_| ()),
-            }
-            .with_context(|| format!("cannot write {}", dest.display()))?;
+            std::fs::copy(&f, &dest).with_context(|| format!("cannot write {}", dest.display()))?;
         }
         if out_dir.exists() {
             std::fs::remove_dir(out_dir)
                 .with_context(|| format!("cannot replace {}", out_dir.display()))?;
         }
-        std::fs::rename(&tmp, out_dir)
+        std::fs::rename(&self.tmp, out_dir)
             .with_context(|| format!("cannot write {}", out_dir.display()))?;
+        self.finished = true;
         Ok(())
-    })();
-    if result.is_err() {
-        let _ = std::fs::remove_dir_all(&tmp);
     }
-    result
+}
+
+impl Drop for Staging {
+    fn drop(&mut self) {
+        if !self.finished {
+            let _ = std::fs::remove_dir_all(&self.tmp);
+        }
+    }
 }
 
 /// `--in-place` on a folder: every changed module replaced, its original kept as `NAME.bak`
