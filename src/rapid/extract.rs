@@ -133,7 +133,7 @@ struct Found {
     tools: Vec<ToolData>,
     wobjs: Vec<WobjData>,
     displacements: Vec<Displacement>,
-    unresolved: Vec<(String, Usage)>,
+    unresolved: super::model::Unresolved,
     declaration_usages: Vec<(usize, Usage)>,
     links: Vec<DataLink>,
 }
@@ -307,6 +307,35 @@ enum TargetRef {
         displacement_mm: Option<[f64; 3]>,
     },
     Other,
+}
+
+/// The lower-case name of a declared data type: the common ones without an allocation.
+fn type_name_of(ident: &[u8]) -> std::borrow::Cow<'static, str> {
+    const COMMON: [&str; 12] = [
+        "robtarget",
+        "jointtarget",
+        "tooldata",
+        "wobjdata",
+        "loaddata",
+        "num",
+        "bool",
+        "string",
+        "speeddata",
+        "zonedata",
+        "pos",
+        "orient",
+    ];
+    match COMMON
+        .iter()
+        .find(|c| ident.eq_ignore_ascii_case(c.as_bytes()))
+    {
+        Some(c) => std::borrow::Cow::Borrowed(c),
+        None => {
+            let mut t = decode_text(ident);
+            t.make_ascii_lowercase();
+            std::borrow::Cow::Owned(t)
+        }
+    }
 }
 
 /// A plain number between tokens `a..b`, with an optional sign (`-5`, `+.5`, `1E3`).
@@ -590,8 +619,7 @@ impl<'a> Builder<'a> {
         } else {
             return None;
         };
-        let mut type_name = decode_text(s.ident(i + 1)?);
-        type_name.make_ascii_lowercase();
+        let type_name = type_name_of(s.ident(i + 1)?);
         let name_at = i + 2;
         let name = decode_text(s.ident(name_at)?);
         let end = if st.end > st.start && s.is_op(st.end - 1, b";") {
@@ -722,7 +750,7 @@ impl<'a> Builder<'a> {
         let index = (!self.found.decls[d].dims.is_empty()).then(|| path.clone());
         let name = self.found.decls[d].name.clone();
         let (line, _) = lines.line_col(agg.span.start);
-        match self.found.decls[d].type_name.as_str() {
+        match &*self.found.decls[d].type_name {
             "robtarget" => match robtarget_values(s.src, agg) {
                 Ok(v) => {
                     self.push_robtarget(lines, agg.span, v, Some(name), index, None, Some(d));
@@ -1218,7 +1246,7 @@ impl<'a> Builder<'a> {
                             }
                             None => {
                                 let to = link.to.clone();
-                                self.found.unresolved.push((to, usage));
+                                self.found.unresolved.push(&to, usage);
                                 return;
                             }
                             Some(_) => {}
@@ -1229,10 +1257,14 @@ impl<'a> Builder<'a> {
                     self.found.declaration_usages.push((d, usage));
                 }
             }
-            None => self
-                .found
-                .unresolved
-                .push((decode_text(s.text(name_at)), usage)),
+            None => {
+                let name = s.text(name_at);
+                match std::str::from_utf8(name) {
+                    // Identifiers are ASCII: their text is their bytes.
+                    Ok(ascii) if ascii.is_ascii() => self.found.unresolved.push(ascii, usage),
+                    _ => self.found.unresolved.push(&decode_text(name), usage),
+                }
+            }
         }
     }
 

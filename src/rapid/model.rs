@@ -106,7 +106,7 @@ pub struct Declaration {
     /// Name as written.
     pub name: String,
     /// Data type, lower-case (`robtarget`, `tooldata`, …).
-    pub type_name: String,
+    pub type_name: std::borrow::Cow<'static, str>,
     /// CONST/PERS/VAR.
     pub storage: Storage,
     /// LOCAL/TASK/none.
@@ -555,6 +555,35 @@ impl fmt::Display for Warning {
     }
 }
 
+/// Uses of names a program does not declare: the names in one text (no allocation per name).
+#[derive(Debug, Clone, Default)]
+pub(crate) struct Unresolved {
+    names: String,
+    /// (end of the name in `names`, usage); a name starts where the previous one ends.
+    usages: Vec<(usize, Usage)>,
+}
+
+impl Unresolved {
+    pub(crate) fn push(&mut self, name: &str, usage: Usage) {
+        self.names.push_str(name);
+        self.usages.push((self.names.len(), usage));
+    }
+
+    pub(crate) fn iter(&self) -> impl Iterator<Item = (&str, &Usage)> + '_ {
+        let mut start = 0;
+        self.usages.iter().map(move |(end, u)| {
+            let name = self.names.get(start..*end).unwrap_or_default();
+            start = *end;
+            (name, u)
+        })
+    }
+
+    pub(crate) fn shrink_to_fit(&mut self) {
+        self.names.shrink_to_fit();
+        self.usages.shrink_to_fit();
+    }
+}
+
 /// A parsed RAPID file: source, tokens and the extracted data.
 #[derive(Debug, Clone)]
 pub struct Program {
@@ -571,7 +600,7 @@ pub struct Program {
     pub(crate) tools: Vec<ToolData>,
     pub(crate) wobjs: Vec<WobjData>,
     pub(crate) displacements: Vec<Displacement>,
-    pub(crate) unresolved: Vec<(String, Usage)>,
+    pub(crate) unresolved: Unresolved,
     pub(crate) commented: Vec<Span>,
     /// Usages of robtarget declarations that hold no literal (`VAR robtarget p;`).
     pub(crate) declaration_usages: Vec<(usize, Usage)>,
@@ -658,8 +687,8 @@ impl Program {
 
     /// Uses of names not declared in this file (e.g. targets in another module),
     /// as (name, usage).
-    pub fn unresolved_usages(&self) -> &[(String, Usage)] {
-        &self.unresolved
+    pub fn unresolved_usages(&self) -> impl Iterator<Item = (&str, &Usage)> + '_ {
+        self.unresolved.iter()
     }
 
     /// Usages of robtarget declarations that hold no literal of their own (`VAR robtarget

@@ -88,9 +88,11 @@ pub fn link(programs: &mut [Program]) -> LinkReport {
                         }
                     }
                     Some(_) => {}
-                    None => report
-                        .undeclared
-                        .push((p.file().to_string(), name.clone(), u.line)),
+                    None => {
+                        report
+                            .undeclared
+                            .push((p.file().to_string(), name.to_string(), u.line))
+                    }
                 }
             }
             for l in p.data_links() {

@@ -145,29 +145,35 @@ pub fn run(args: &TargetsArgs) -> anyhow::Result<()> {
             summary.push_str(&format!("{}\n", rapid::inspect::summary_line(p)));
         }
     }
-    let text = if args.summary {
-        notes + &summary
+    // The tables are written one module at a time (not gathered into one text first: on a
+    // large backup they are as large as the modules).
+    let mut out = std::io::BufWriter::new(std::io::stdout().lock());
+    let written = if args.summary {
+        out.write_all((notes + &summary).as_bytes())
     } else if args.json {
         let items: Vec<serde_json::Value> = programs
             .iter()
             .flat_map(rapid::inspect::json_items)
             .collect();
-        serde_json::to_string_pretty(&items)? + "\n"
+        out.write_all((serde_json::to_string_pretty(&items)? + "\n").as_bytes())
     } else {
-        let tables: Vec<String> = programs
-            .iter()
-            .zip(&headers)
-            .map(|(p, h)| format!("{}{}", h.as_deref().unwrap_or(""), rapid::inspect::table(p)))
-            .collect();
-        let summary = if summary.is_empty() {
-            summary
-        } else {
-            summary + "\n"
-        };
-        notes + &summary + &tables.join("\n")
+        (|| {
+            out.write_all(notes.as_bytes())?;
+            if !summary.is_empty() {
+                out.write_all(summary.as_bytes())?;
+                out.write_all(b"\n")?;
+            }
+            for (k, (p, h)) in programs.iter().zip(&headers).enumerate() {
+                if k > 0 {
+                    out.write_all(b"\n")?;
+                }
+                out.write_all(h.as_deref().unwrap_or("").as_bytes())?;
+                out.write_all(rapid::inspect::table(p).as_bytes())?;
+            }
+            Ok(())
+        })()
     };
-    let mut out = std::io::stdout().lock();
-    match out.write_all(text.as_bytes()).and_then(|()| out.flush()) {
+    match written.and_then(|()| out.flush()) {
         // A closed pipe (`rapidfix targets x.mod | head`) is not an error.
         Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => Ok(()),
         r => r.context("cannot write to stdout"),
