@@ -121,6 +121,9 @@ pub struct Declaration {
     pub span: Span,
 }
 
+/// A (tool, work object) pair of a target's moves, as written; a `None` work object is `wobj0`.
+pub type ToolWobj = (Option<Arc<str>>, Option<Arc<str>>);
+
 /// Pushes `usage` onto a target's usages. Most targets have one usage: the first push
 /// allocates room for exactly one (`Vec::push` would make room for four, ~700 bytes per
 /// target), later ones double as usual.
@@ -361,7 +364,7 @@ impl RobTarget {
 
     /// Distinct (tool, wobj) pairs of the motion usages, in first-use order;
     /// a `None` wobj means `wobj0`.
-    pub fn tool_wobj_pairs(&self) -> Vec<(Option<Arc<str>>, Option<Arc<str>>)> {
+    pub fn tool_wobj_pairs(&self) -> Vec<ToolWobj> {
         // Usually every move uses one pair: say so without lowercasing every name.
         let same = |a: &Option<Arc<str>>, b: &Option<Arc<str>>| match (a, b) {
             (Some(a), Some(b)) => a.eq_ignore_ascii_case(b),
@@ -380,7 +383,7 @@ impl RobTarget {
             }
             Some(_) => {}
         }
-        let mut pairs: Vec<(Option<Arc<str>>, Option<Arc<str>>)> = Vec::new();
+        let mut pairs: Vec<ToolWobj> = Vec::new();
         for u in self.usages.iter().filter(|u| u.role.is_motion()) {
             let key = (
                 u.tool.as_ref().map(|t| t.to_ascii_lowercase()),
