@@ -106,7 +106,7 @@ pub struct Declaration {
     /// Name as written.
     pub name: String,
     /// Data type, lower-case (`robtarget`, `tooldata`, …).
-    pub type_name: String,
+    pub type_name: std::borrow::Cow<'static, str>,
     /// CONST/PERS/VAR.
     pub storage: Storage,
     /// LOCAL/TASK/none.
@@ -120,6 +120,9 @@ pub struct Declaration {
     /// Span of the whole statement.
     pub span: Span,
 }
+
+/// A (tool, work object) pair of a target's moves, as written; a `None` work object is `wobj0`.
+pub type ToolWobj = (Option<Arc<str>>, Option<Arc<str>>);
 
 /// Pushes `usage` onto a target's usages. Most targets have one usage: the first push
 /// allocates room for exactly one (`Vec::push` would make room for four, ~700 bytes per
@@ -361,7 +364,7 @@ impl RobTarget {
 
     /// Distinct (tool, wobj) pairs of the motion usages, in first-use order;
     /// a `None` wobj means `wobj0`.
-    pub fn tool_wobj_pairs(&self) -> Vec<(Option<Arc<str>>, Option<Arc<str>>)> {
+    pub fn tool_wobj_pairs(&self) -> Vec<ToolWobj> {
         // Usually every move uses one pair: say so without lowercasing every name.
         let same = |a: &Option<Arc<str>>, b: &Option<Arc<str>>| match (a, b) {
             (Some(a), Some(b)) => a.eq_ignore_ascii_case(b),
@@ -380,7 +383,7 @@ impl RobTarget {
             }
             Some(_) => {}
         }
-        let mut pairs: Vec<(Option<Arc<str>>, Option<Arc<str>>)> = Vec::new();
+        let mut pairs: Vec<ToolWobj> = Vec::new();
         for u in self.usages.iter().filter(|u| u.role.is_motion()) {
             let key = (
                 u.tool.as_ref().map(|t| t.to_ascii_lowercase()),
@@ -555,6 +558,35 @@ impl fmt::Display for Warning {
     }
 }
 
+/// Uses of names a program does not declare: the names in one text (no allocation per name).
+#[derive(Debug, Clone, Default)]
+pub(crate) struct Unresolved {
+    names: String,
+    /// (end of the name in `names`, usage); a name starts where the previous one ends.
+    usages: Vec<(usize, Usage)>,
+}
+
+impl Unresolved {
+    pub(crate) fn push(&mut self, name: &str, usage: Usage) {
+        self.names.push_str(name);
+        self.usages.push((self.names.len(), usage));
+    }
+
+    pub(crate) fn iter(&self) -> impl Iterator<Item = (&str, &Usage)> + '_ {
+        let mut start = 0;
+        self.usages.iter().map(move |(end, u)| {
+            let name = self.names.get(start..*end).unwrap_or_default();
+            start = *end;
+            (name, u)
+        })
+    }
+
+    pub(crate) fn shrink_to_fit(&mut self) {
+        self.names.shrink_to_fit();
+        self.usages.shrink_to_fit();
+    }
+}
+
 /// A parsed RAPID file: source, tokens and the extracted data.
 #[derive(Debug, Clone)]
 pub struct Program {
@@ -571,7 +603,7 @@ pub struct Program {
     pub(crate) tools: Vec<ToolData>,
     pub(crate) wobjs: Vec<WobjData>,
     pub(crate) displacements: Vec<Displacement>,
-    pub(crate) unresolved: Vec<(String, Usage)>,
+    pub(crate) unresolved: Unresolved,
     pub(crate) commented: Vec<Span>,
     /// Usages of robtarget declarations that hold no literal (`VAR robtarget p;`).
     pub(crate) declaration_usages: Vec<(usize, Usage)>,
@@ -658,8 +690,8 @@ impl Program {
 
     /// Uses of names not declared in this file (e.g. targets in another module),
     /// as (name, usage).
-    pub fn unresolved_usages(&self) -> &[(String, Usage)] {
-        &self.unresolved
+    pub fn unresolved_usages(&self) -> impl Iterator<Item = (&str, &Usage)> + '_ {
+        self.unresolved.iter()
     }
 
     /// Usages of robtarget declarations that hold no literal of their own (`VAR robtarget
