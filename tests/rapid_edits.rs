@@ -147,8 +147,8 @@ fn negative_sign_belongs_to_the_number() {
     let p = rapid::parse("t", src.to_vec()).expect("parse");
     let t = &p.robtargets()[0];
     assert_eq!(t.trans_values(), [-5.0, 6.0, -2.45]);
-    assert_eq!(p.text(t.trans[0].span), "- 5");
-    assert_eq!(p.text(t.trans[2].span), "-245E-2");
+    assert_eq!(p.text(t.trans[0].span()), "- 5");
+    assert_eq!(p.text(t.trans[2].span()), "-245E-2");
     let edits = p
         .set_pose_edits(t, [5.0, 6.0, 2.45], [1.0, 0.0, 0.0, 0.0], None)
         .expect("edits");
@@ -200,7 +200,7 @@ fn sample_cell_model() {
     );
     assert_eq!(
         pick.tool_wobj_pairs(),
-        vec![(Some("tGrip".to_string()), Some("wTable".to_string()))]
+        vec![(Some("tGrip".into()), Some("wTable".into()))]
     );
     let home = only(&p, "pHome");
     assert!(
@@ -234,7 +234,7 @@ fn sample_cell_model() {
     assert_eq!(p.tools().len(), 2);
     assert_eq!(p.tool("tgun").map(|t| t.usages.len()), Some(7));
     assert_eq!(p.wobj("wTable").map(|w| w.ufprog), Some(true));
-    assert_eq!(p.jointtargets()[0].usages[0].instruction, "MoveAbsJ");
+    assert_eq!(&*p.jointtargets()[0].usages[0].instruction, "MoveAbsJ");
     let d = p
         .declarations()
         .iter()

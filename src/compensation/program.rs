@@ -565,14 +565,17 @@ pub fn compensate_program(
     let loaded = payload_compensators(program, &frames, comp, opts, &mut report.warnings);
     // Targets are independent: compensate them in parallel (rayon's pool; `--jobs` sizes it),
     // collected in source order so the output does not depend on the number of threads.
-    let results: Vec<(TargetReport, Vec<Edit>)> = program
+    let (targets, edits): (Vec<TargetReport>, Vec<Vec<Edit>>) = program
         .robtargets()
         .par_iter()
         .map(|target| compensate_target(program, &frames, target, comp, &loaded, uncertainty, opts))
-        .collect();
-    for (tr, edits) in results {
-        report.edits.extend(edits);
-        report.targets.push(tr);
+        .unzip();
+    // Moved once into vectors of their final size (no growth by doubling: on a large module
+    // that was two copies of the edits at the peak).
+    report.targets = targets;
+    report.edits = Vec::with_capacity(edits.iter().map(Vec::len).sum());
+    for e in edits {
+        report.edits.extend(e);
     }
     report
 }
@@ -601,6 +604,7 @@ pub(crate) fn payload_compensators(
         .robtargets()
         .iter()
         .flat_map(|t| t.tool_wobj_pairs().into_iter().filter_map(|(t, _)| t))
+        .map(|t| t.to_string())
         .chain(opts.default_tool.clone())
         .collect();
     names.sort_by_key(|n| n.to_ascii_lowercase());
@@ -723,7 +727,7 @@ pub(crate) fn resolve(
     // Usually every move uses the target with one tool/wobj pair: check that without building
     // the list of pairs.
     let mut motions = target.usages.iter().filter(|u| u.role.is_motion());
-    let same = |a: &Option<String>, b: &Option<String>| match (a, b) {
+    let same = |a: &Option<std::sync::Arc<str>>, b: &Option<std::sync::Arc<str>>| match (a, b) {
         (Some(a), Some(b)) => a.eq_ignore_ascii_case(b),
         (None, None) => true,
         _ => false,
@@ -748,7 +752,7 @@ pub(crate) fn resolve(
             }
         },
         [(t, w)] => match t {
-            Some(t) => (t.clone(), w.clone()),
+            Some(t) => (t.to_string(), w.as_deref().map(str::to_string)),
             None => {
                 return Err((
                     Status::Failed,

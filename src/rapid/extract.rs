@@ -16,7 +16,7 @@
 
 use std::collections::HashMap;
 use std::hash::{BuildHasherDefault, Hash, Hasher};
-use std::sync::OnceLock;
+use std::sync::{Arc, OnceLock};
 
 use super::error::{Location, RapidError, SyntaxProblem, decode_text};
 use super::instructions::{self, RUNTIME_FUNCTIONS};
@@ -24,6 +24,7 @@ use super::lexer::{Lexer, LineIndex, Span, TokenKind};
 use super::model::{
     DataLink, DataLinkKind, Declaration, Dim, Displacement, JointTarget, ModuleHeader, Num, Pose,
     Program, RobTarget, RuntimeChange, Scope, Storage, TargetRole, ToolData, Usage, WobjData,
+    push_usage,
 };
 use super::parser::{Agg, AggBuf, Args, Item, Stmt, Stream, aggregate, arguments, statements};
 
@@ -31,6 +32,27 @@ type Problem = (Span, SyntaxProblem);
 
 /// Parses `src` into a [`Program`], collecting every problem found.
 pub(crate) fn build(file: &str, src: Vec<u8>) -> (Program, Vec<RapidError>) {
+    build_within(file, src, super::model::MAX_SOURCE_BYTES)
+}
+
+/// [`build`] for sources of at most `limit` bytes; a larger one is a [`SyntaxProblem::TooLarge`]
+/// at its first byte and a program without targets (it still writes back byte for byte).
+fn build_within(file: &str, src: Vec<u8>, limit: usize) -> (Program, Vec<RapidError>) {
+    if src.len() > limit {
+        let lines = LineIndex::new(&src);
+        let problem = SyntaxProblem::TooLarge {
+            len: src.len(),
+            limit,
+        };
+        let error = RapidError::Syntax {
+            loc: Box::new(Location::new(file, &src, &lines, Span::new(0, 0))),
+            problem,
+        };
+        return (
+            program(file, src, lines, Found::default(), Vec::new()),
+            vec![error],
+        );
+    }
     let mut lines = LineIndex::from_tokens();
     let mut lexer = Lexer::new(&src);
     let mut comments = Vec::new();
@@ -58,6 +80,8 @@ pub(crate) fn build(file: &str, src: Vec<u8>) -> (Program, Vec<RapidError>) {
         }
         b.found
     };
+    let mut found = found;
+    found.shrink();
     let commented = commented_robtargets(&src, &comments);
     problems.sort_by_key(|(s, _)| s.start);
     let errors = problems
@@ -67,7 +91,17 @@ pub(crate) fn build(file: &str, src: Vec<u8>) -> (Program, Vec<RapidError>) {
             problem,
         })
         .collect();
-    let program = Program {
+    (program(file, src, lines, found, commented), errors)
+}
+
+fn program(
+    file: &str,
+    src: Vec<u8>,
+    lines: LineIndex,
+    found: Found,
+    commented: Vec<Span>,
+) -> Program {
+    Program {
         file: file.to_string(),
         source: src,
         tokens: OnceLock::new(),
@@ -84,8 +118,7 @@ pub(crate) fn build(file: &str, src: Vec<u8>) -> (Program, Vec<RapidError>) {
         declaration_usages: found.declaration_usages,
         links: found.links,
         has_endmodule: found.has_endmodule,
-    };
-    (program, errors)
+    }
 }
 
 /// What the builder extracts: the data model of the [`Program`].
@@ -100,9 +133,26 @@ struct Found {
     tools: Vec<ToolData>,
     wobjs: Vec<WobjData>,
     displacements: Vec<Displacement>,
-    unresolved: Vec<(String, Usage)>,
+    unresolved: super::model::Unresolved,
     declaration_usages: Vec<(usize, Usage)>,
     links: Vec<DataLink>,
+}
+
+impl Found {
+    /// Returns the growth slack of the model's vectors (up to half of each) to the allocator:
+    /// the model lives as long as the program, often beside the other modules of a task.
+    fn shrink(&mut self) {
+        self.modules.shrink_to_fit();
+        self.decls.shrink_to_fit();
+        self.robtargets.shrink_to_fit();
+        self.jointtargets.shrink_to_fit();
+        self.tools.shrink_to_fit();
+        self.wobjs.shrink_to_fit();
+        self.displacements.shrink_to_fit();
+        self.unresolved.shrink_to_fit();
+        self.declaration_usages.shrink_to_fit();
+        self.links.shrink_to_fit();
+    }
 }
 
 #[derive(Default)]
@@ -126,6 +176,9 @@ struct Builder<'a> {
     element_links: HashMap<(usize, Vec<usize>), usize>,
     /// `ConfL\Off` / `ConfJ\Off` in force (their lines), in the routine being read.
     conf: ConfState,
+    /// Texts of usages (instruction, tool, work object, function) by their source bytes: one
+    /// shared allocation per distinct text.
+    texts: HashMap<&'a [u8], Arc<str>, BuildHasherDefault<Fnv>>,
 }
 
 /// Configuration monitoring switches read so far in one routine (source order).
@@ -199,7 +252,7 @@ impl StatementNames {
 
 /// A name hashed and compared ignoring ASCII case.
 #[derive(Clone, Copy)]
-struct Caseless<'a>(&'a [u8]);
+pub(crate) struct Caseless<'a>(pub(crate) &'a [u8]);
 
 impl PartialEq for Caseless<'_> {
     fn eq(&self, other: &Self) -> bool {
@@ -219,7 +272,7 @@ impl Hash for Caseless<'_> {
 
 /// FNV-1a: fast for short names (std's SipHash guards against crafted keys,
 /// which a program's own identifiers are not).
-struct Fnv(u64);
+pub(crate) struct Fnv(u64);
 
 impl Default for Fnv {
     fn default() -> Fnv {
@@ -248,12 +301,41 @@ enum TargetRef {
     },
     Inline(usize),
     Via {
-        function: String,
+        function: &'static str,
         inner: Box<TargetRef>,
         /// Literal `dx, dy, dz` (mm) of `Offs`/`RelTool`, when they are plain numbers.
         displacement_mm: Option<[f64; 3]>,
     },
     Other,
+}
+
+/// The lower-case name of a declared data type: the common ones without an allocation.
+fn type_name_of(ident: &[u8]) -> std::borrow::Cow<'static, str> {
+    const COMMON: [&str; 12] = [
+        "robtarget",
+        "jointtarget",
+        "tooldata",
+        "wobjdata",
+        "loaddata",
+        "num",
+        "bool",
+        "string",
+        "speeddata",
+        "zonedata",
+        "pos",
+        "orient",
+    ];
+    match COMMON
+        .iter()
+        .find(|c| ident.eq_ignore_ascii_case(c.as_bytes()))
+    {
+        Some(c) => std::borrow::Cow::Borrowed(c),
+        None => {
+            let mut t = decode_text(ident);
+            t.make_ascii_lowercase();
+            std::borrow::Cow::Owned(t)
+        }
+    }
 }
 
 /// A plain number between tokens `a..b`, with an optional sign (`-5`, `+.5`, `1E3`).
@@ -296,10 +378,7 @@ fn text_of(s: &Stream, a: usize, b: usize) -> String {
 
 fn num_item(item: &Item) -> Option<Num> {
     match item {
-        Item::Number(v, span) => Some(Num {
-            value: *v,
-            span: *span,
-        }),
+        Item::Number(v, span) => Num::new(*v, *span),
         _ => None,
     }
 }
@@ -332,10 +411,7 @@ fn nums<const N: usize>(
             },
         ));
     }
-    let mut out = [Num {
-        value: 0.0,
-        span: Span::default(),
-    }; N];
+    let mut out = [Num::default(); N];
     for (slot, it) in out.iter_mut().zip(agg.items()) {
         *slot = num_item(&it).ok_or_else(|| {
             (
@@ -422,6 +498,16 @@ fn bool_item(src: &[u8], item: &Item) -> Option<bool> {
 }
 
 impl<'a> Builder<'a> {
+    /// The shared text of `bytes` (decoded as [`decode_text`] does).
+    fn intern(&mut self, bytes: &'a [u8]) -> Arc<str> {
+        if let Some(t) = self.texts.get(bytes) {
+            return t.clone();
+        }
+        let t: Arc<str> = Arc::from(decode_text(bytes));
+        self.texts.insert(bytes, t.clone());
+        t
+    }
+
     fn run(&mut self, s: &Stream<'a>, lines: &LineIndex) {
         // At most this many robtarget literals: reserving avoids regrowing
         // (and copying) the large `RobTarget`s.
@@ -533,8 +619,7 @@ impl<'a> Builder<'a> {
         } else {
             return None;
         };
-        let mut type_name = decode_text(s.ident(i + 1)?);
-        type_name.make_ascii_lowercase();
+        let type_name = type_name_of(s.ident(i + 1)?);
         let name_at = i + 2;
         let name = decode_text(s.ident(name_at)?);
         let end = if st.end > st.start && s.is_op(st.end - 1, b";") {
@@ -665,7 +750,7 @@ impl<'a> Builder<'a> {
         let index = (!self.found.decls[d].dims.is_empty()).then(|| path.clone());
         let name = self.found.decls[d].name.clone();
         let (line, _) = lines.line_col(agg.span.start);
-        match self.found.decls[d].type_name.as_str() {
+        match &*self.found.decls[d].type_name {
             "robtarget" => match robtarget_values(s.src, agg) {
                 Ok(v) => {
                     self.push_robtarget(lines, agg.span, v, Some(name), index, None, Some(d));
@@ -866,7 +951,7 @@ impl<'a> Builder<'a> {
                         None
                     };
                     return TargetRef::Via {
-                        function: (*f).to_string(),
+                        function: f,
                         inner: Box::new(inner),
                         displacement_mm,
                     };
@@ -981,11 +1066,11 @@ impl<'a> Builder<'a> {
             .find(|(n, _)| s.is_kw(*n, "wobj"))
             .and_then(|(_, v)| *v);
         let synchronised = args.optional.iter().any(|(n, _)| s.is_kw(*n, "id"));
-        let instr = decode_text(name);
+        let instr = self.intern(name);
         let line = lines.line(s.span(st.start).start);
-        let tool_text = tool.map(|(a, b)| text_of(s, a, b));
-        let wobj_text = wobj.map(|(a, b)| text_of(s, a, b));
-        let usage = |role: TargetRole, via: Option<String>, displacement_mm| Usage {
+        let tool_text = tool.map(|(a, b)| self.intern(s.range_span(a, b).slice(s.src)));
+        let wobj_text = wobj.map(|(a, b)| self.intern(s.range_span(a, b).slice(s.src)));
+        let usage = |role: TargetRole, via: Option<Arc<str>>, displacement_mm| Usage {
             instruction: instr.clone(),
             role,
             line,
@@ -1010,7 +1095,7 @@ impl<'a> Builder<'a> {
                     self.attach(s, st, name_at, &index, usage(role, None, None));
                     if role == TargetRole::SearchPoint {
                         let change = RuntimeChange::SearchResult {
-                            instruction: instr.clone(),
+                            instruction: instr.to_string(),
                             line,
                         };
                         self.change(s, st, name_at, &index, change);
@@ -1022,7 +1107,11 @@ impl<'a> Builder<'a> {
                     displacement_mm,
                 } => {
                     if let TargetRef::Named { name_at, index } = *inner {
-                        let u = usage(role, Some(function), displacement_mm);
+                        let u = usage(
+                            role,
+                            Some(self.intern(function.as_bytes())),
+                            displacement_mm,
+                        );
                         self.attach(s, st, name_at, &index, u);
                     }
                 }
@@ -1038,7 +1127,7 @@ impl<'a> Builder<'a> {
             });
             let u = usage(TargetRole::Tool, None, None);
             for i in sel {
-                self.found.tools[i].usages.push(u.clone());
+                push_usage(&mut self.found.tools[i].usages, u.clone());
             }
         }
         if let Some((a, b)) = wobj
@@ -1053,7 +1142,7 @@ impl<'a> Builder<'a> {
                 ..usage(TargetRole::Tool, None, None)
             };
             for i in sel {
-                self.found.wobjs[i].usages.push(u.clone());
+                push_usage(&mut self.found.wobjs[i].usages, u.clone());
             }
         }
         consumed
@@ -1100,7 +1189,7 @@ impl<'a> Builder<'a> {
             self.problems.push((
                 agg.span,
                 SyntaxProblem::PoseForRobtarget {
-                    instruction: usage.instruction.clone(),
+                    instruction: usage.instruction.to_string(),
                 },
             ));
             return;
@@ -1108,7 +1197,7 @@ impl<'a> Builder<'a> {
         match robtarget_values(src, agg) {
             Ok(v) => {
                 let i = self.push_robtarget(lines, agg.span, v, None, None, None, None);
-                self.found.robtargets[i].usages.push(usage);
+                push_usage(&mut self.found.robtargets[i].usages, usage);
             }
             Err(p) => self.problems.push(p),
         }
@@ -1129,9 +1218,9 @@ impl<'a> Builder<'a> {
                 });
                 if let Some((&last, rest)) = sel.split_last() {
                     for &i in rest {
-                        self.found.jointtargets[i].usages.push(usage.clone());
+                        push_usage(&mut self.found.jointtargets[i].usages, usage.clone());
                     }
-                    self.found.jointtargets[last].usages.push(usage);
+                    push_usage(&mut self.found.jointtargets[last].usages, usage);
                 }
             }
             Some(d) => {
@@ -1140,9 +1229,9 @@ impl<'a> Builder<'a> {
                 });
                 if let Some((&last, rest)) = sel.split_last() {
                     for &i in rest {
-                        self.found.robtargets[i].usages.push(usage.clone());
+                        push_usage(&mut self.found.robtargets[i].usages, usage.clone());
                     }
-                    self.found.robtargets[last].usages.push(usage);
+                    push_usage(&mut self.found.robtargets[last].usages, usage);
                 } else if self.found.decls[d].type_name == "robtarget" {
                     // An element of an array of names, by a literal index: the usage is the
                     // named data's (not every element's: that is quadratic in the array).
@@ -1157,7 +1246,7 @@ impl<'a> Builder<'a> {
                             }
                             None => {
                                 let to = link.to.clone();
-                                self.found.unresolved.push((to, usage));
+                                self.found.unresolved.push(&to, usage);
                                 return;
                             }
                             Some(_) => {}
@@ -1168,10 +1257,14 @@ impl<'a> Builder<'a> {
                     self.found.declaration_usages.push((d, usage));
                 }
             }
-            None => self
-                .found
-                .unresolved
-                .push((decode_text(s.text(name_at)), usage)),
+            None => {
+                let name = s.text(name_at);
+                match std::str::from_utf8(name) {
+                    // Identifiers are ASCII: their text is their bytes.
+                    Ok(ascii) if ascii.is_ascii() => self.found.unresolved.push(ascii, usage),
+                    _ => self.found.unresolved.push(&decode_text(name), usage),
+                }
+            }
         }
     }
 
@@ -1184,9 +1277,9 @@ impl<'a> Builder<'a> {
         let sel = self.rt_of[d].clone();
         if let Some((&last, rest)) = sel.split_last() {
             for &i in rest {
-                self.found.robtargets[i].usages.push(usage.clone());
+                push_usage(&mut self.found.robtargets[i].usages, usage.clone());
             }
-            self.found.robtargets[last].usages.push(usage);
+            push_usage(&mut self.found.robtargets[last].usages, usage);
         } else {
             self.found.declaration_usages.push((d, usage));
         }
@@ -1498,4 +1591,26 @@ fn is_identifier(text: &[u8]) -> bool {
     let mut it = text.iter();
     matches!(it.next(), Some(c) if c.is_ascii_alphabetic())
         && it.all(|c| c.is_ascii_alphanumeric() || *c == b'_')
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_source_beyond_the_limit_is_a_located_error_and_round_trips() {
+        let src = b"MODULE m\r\n  CONST robtarget p := [[1,2,3],[1,0,0,0],[0,0,0,0],[9E9,9E9,9E9,9E9,9E9,9E9]];\r\nENDMODULE\r\n";
+        let (p, errors) = build_within("big.mod", src.to_vec(), 20);
+        assert_eq!(errors.len(), 1);
+        let text = errors[0].to_string();
+        assert!(
+            text.starts_with("big.mod:1:1: the file is 102 bytes, more than the 20 bytes"),
+            "{text}"
+        );
+        assert!(p.robtargets().is_empty());
+        assert_eq!(p.to_bytes(), src.to_vec());
+        let (p, errors) = build_within("big.mod", src.to_vec(), src.len());
+        assert!(errors.is_empty());
+        assert_eq!(p.robtargets()[0].trans[2].span().slice(src), b"3");
+    }
 }

@@ -8,7 +8,7 @@
 //! make a static correction unsafe.
 
 use std::fmt;
-use std::sync::OnceLock;
+use std::sync::{Arc, OnceLock};
 
 use super::error::{Location, RapidError};
 use super::lexer::{LineIndex, Span, Token};
@@ -19,17 +19,39 @@ use super::lexer::{LineIndex, Span, Token};
 /// 1e-5 flags real mistakes without that noise.
 pub const QUATERNION_NORM_TOLERANCE: f64 = 1e-5;
 
+/// Largest source, in bytes, that [`crate::rapid::parse`] reads: offsets are stored as `u32`
+/// in the model (a robtarget's 17 numbers in 16 bytes each instead of 24). A larger file is a
+/// located error ([`super::SyntaxProblem::TooLarge`]), never a wrong offset.
+pub const MAX_SOURCE_BYTES: usize = u32::MAX as usize;
+
 /// One literal number in the source: its value and the span of its text,
 /// including a leading `-`/`+` sign when the number is an aggregate component.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct Num {
     /// The value as written.
     pub value: f64,
-    /// Bytes of the number text, sign included.
-    pub span: Span,
+    /// First byte of the number text, sign included.
+    start: u32,
+    /// One past its last byte.
+    end: u32,
 }
 
 impl Num {
+    /// A number of `value` written at `span`; `None` when the span ends past
+    /// [`MAX_SOURCE_BYTES`] (the parser refuses such sources first).
+    pub fn new(value: f64, span: Span) -> Option<Num> {
+        Some(Num {
+            value,
+            start: u32::try_from(span.start).ok()?,
+            end: u32::try_from(span.end).ok()?,
+        })
+    }
+
+    /// Bytes of the number text, sign included.
+    pub fn span(&self) -> Span {
+        Span::new(self.start as usize, self.end as usize)
+    }
+
     /// True for the 9E9 "axis not connected" marker (any spelling).
     pub fn is_unconnected_axis(&self) -> bool {
         (self.value - 9e9).abs() < 1.0
@@ -84,7 +106,7 @@ pub struct Declaration {
     /// Name as written.
     pub name: String,
     /// Data type, lower-case (`robtarget`, `tooldata`, …).
-    pub type_name: String,
+    pub type_name: std::borrow::Cow<'static, str>,
     /// CONST/PERS/VAR.
     pub storage: Storage,
     /// LOCAL/TASK/none.
@@ -97,6 +119,19 @@ pub struct Declaration {
     pub line: usize,
     /// Span of the whole statement.
     pub span: Span,
+}
+
+/// A (tool, work object) pair of a target's moves, as written; a `None` work object is `wobj0`.
+pub type ToolWobj = (Option<Arc<str>>, Option<Arc<str>>);
+
+/// Pushes `usage` onto a target's usages. Most targets have one usage: the first push
+/// allocates room for exactly one (`Vec::push` would make room for four, ~700 bytes per
+/// target), later ones double as usual.
+pub(crate) fn push_usage(usages: &mut Vec<Usage>, usage: Usage) {
+    if usages.len() == usages.capacity() {
+        usages.reserve_exact(usages.len().max(1));
+    }
+    usages.push(usage);
 }
 
 /// Which argument of an instruction a target is.
@@ -128,8 +163,9 @@ impl TargetRole {
 /// One use of a target (or tool, work object) by an instruction.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Usage {
-    /// Instruction name as written (`MoveL`).
-    pub instruction: String,
+    /// Instruction name as written (`MoveL`). The texts of a usage are shared by every
+    /// usage of the program that has the same one (one allocation per distinct text).
+    pub instruction: Arc<str>,
     /// Which argument.
     pub role: TargetRole,
     /// Line of the instruction.
@@ -137,11 +173,11 @@ pub struct Usage {
     /// Span of the whole instruction statement.
     pub span: Span,
     /// Tool argument text (`tool0`, `tGun{2}`), if found.
-    pub tool: Option<String>,
+    pub tool: Option<Arc<str>>,
     /// `\WObj:=` argument text; `None` means `wobj0` (world).
-    pub wobj: Option<String>,
+    pub wobj: Option<Arc<str>>,
     /// Function the target is passed through (`Offs`, `RelTool`), if any.
-    pub via: Option<String>,
+    pub via: Option<Arc<str>>,
     /// The literal displacement `dx, dy, dz` (mm) of `Offs(p, dx, dy, dz)` or
     /// `RelTool(p, dx, dy, dz)` (without `\Rx`/`\Ry`/`\Rz`); `None` when `via` is `None` or its
     /// arguments are not plain numbers.
@@ -328,9 +364,9 @@ impl RobTarget {
 
     /// Distinct (tool, wobj) pairs of the motion usages, in first-use order;
     /// a `None` wobj means `wobj0`.
-    pub fn tool_wobj_pairs(&self) -> Vec<(Option<String>, Option<String>)> {
+    pub fn tool_wobj_pairs(&self) -> Vec<ToolWobj> {
         // Usually every move uses one pair: say so without lowercasing every name.
-        let same = |a: &Option<String>, b: &Option<String>| match (a, b) {
+        let same = |a: &Option<Arc<str>>, b: &Option<Arc<str>>| match (a, b) {
             (Some(a), Some(b)) => a.eq_ignore_ascii_case(b),
             (None, None) => true,
             _ => false,
@@ -347,7 +383,7 @@ impl RobTarget {
             }
             Some(_) => {}
         }
-        let mut pairs: Vec<(Option<String>, Option<String>)> = Vec::new();
+        let mut pairs: Vec<ToolWobj> = Vec::new();
         for u in self.usages.iter().filter(|u| u.role.is_motion()) {
             let key = (
                 u.tool.as_ref().map(|t| t.to_ascii_lowercase()),
@@ -522,6 +558,35 @@ impl fmt::Display for Warning {
     }
 }
 
+/// Uses of names a program does not declare: the names in one text (no allocation per name).
+#[derive(Debug, Clone, Default)]
+pub(crate) struct Unresolved {
+    names: String,
+    /// (end of the name in `names`, usage); a name starts where the previous one ends.
+    usages: Vec<(usize, Usage)>,
+}
+
+impl Unresolved {
+    pub(crate) fn push(&mut self, name: &str, usage: Usage) {
+        self.names.push_str(name);
+        self.usages.push((self.names.len(), usage));
+    }
+
+    pub(crate) fn iter(&self) -> impl Iterator<Item = (&str, &Usage)> + '_ {
+        let mut start = 0;
+        self.usages.iter().map(move |(end, u)| {
+            let name = self.names.get(start..*end).unwrap_or_default();
+            start = *end;
+            (name, u)
+        })
+    }
+
+    pub(crate) fn shrink_to_fit(&mut self) {
+        self.names.shrink_to_fit();
+        self.usages.shrink_to_fit();
+    }
+}
+
 /// A parsed RAPID file: source, tokens and the extracted data.
 #[derive(Debug, Clone)]
 pub struct Program {
@@ -538,7 +603,7 @@ pub struct Program {
     pub(crate) tools: Vec<ToolData>,
     pub(crate) wobjs: Vec<WobjData>,
     pub(crate) displacements: Vec<Displacement>,
-    pub(crate) unresolved: Vec<(String, Usage)>,
+    pub(crate) unresolved: Unresolved,
     pub(crate) commented: Vec<Span>,
     /// Usages of robtarget declarations that hold no literal (`VAR robtarget p;`).
     pub(crate) declaration_usages: Vec<(usize, Usage)>,
@@ -625,8 +690,8 @@ impl Program {
 
     /// Uses of names not declared in this file (e.g. targets in another module),
     /// as (name, usage).
-    pub fn unresolved_usages(&self) -> &[(String, Usage)] {
-        &self.unresolved
+    pub fn unresolved_usages(&self) -> impl Iterator<Item = (&str, &Usage)> + '_ {
+        self.unresolved.iter()
     }
 
     /// Usages of robtarget declarations that hold no literal of their own (`VAR robtarget
@@ -643,7 +708,7 @@ impl Program {
     /// Adds a usage to a robtarget literal (the task linker, [`crate::rapid::task`]).
     pub(crate) fn add_usage(&mut self, target: usize, usage: Usage) {
         if let Some(t) = self.robtargets.get_mut(target) {
-            t.usages.push(usage);
+            push_usage(&mut t.usages, usage);
         }
     }
 
@@ -700,7 +765,7 @@ impl Program {
         for u in &target.usages {
             if let Some(via) = &u.via {
                 let c = RuntimeChange::Offset {
-                    function: via.clone(),
+                    function: via.to_string(),
                     line: u.line,
                 };
                 if !target.changes.contains(&c) {

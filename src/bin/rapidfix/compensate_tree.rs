@@ -7,9 +7,9 @@ use crate::compensate::{
     program_options,
 };
 use anyhow::{Context, Result, bail};
-use rapidfix::compensation::program::{ProgramReport, Status, compensate_program};
+use rapidfix::compensation::program::{ProgramReport, Status, Summary, compensate_program};
 use rapidfix::{backup, model_file, rapid};
-use std::collections::HashMap;
+use std::collections::{HashMap, HashSet};
 use std::path::{Path, PathBuf};
 
 /// Every file below `root` (no symbolic links followed), sorted.
@@ -34,6 +34,22 @@ fn files_below(root: &Path) -> Result<Vec<PathBuf>> {
     }
     out.sort();
     Ok(out)
+}
+
+/// One compensated module of the tree: what is printed and written for it. The per-target
+/// report keeps only the targets that are printed (failed, with warnings or a deflection) and no
+/// edits, and the parsed module is dropped with its task, so that a large backup does not hold
+/// the model, the report and the edits of every target until the end.
+struct Done {
+    path: PathBuf,
+    report: ProgramReport,
+    summary: Summary,
+    /// `--in-place`: the rewritten module when it differs from the input (computed while
+    /// nothing has failed, or with --allow-partial). With --out-dir it is already in the
+    /// staged tree.
+    bytes: Option<Vec<u8>>,
+    /// Index of its calibration in the specs.
+    calibration: usize,
 }
 
 /// A calibration read for the tasks that use it.
@@ -108,11 +124,20 @@ pub fn run(a: &CompensateArgs) -> Result<u8> {
         .num_threads(a.jobs.unwrap_or(0))
         .build()
         .context("cannot start the worker threads")?;
+    // --out-dir: the new tree is written under a temporary name beside DIR as its modules are
+    // compensated, and renamed to DIR at the end (removed if the run fails or writes nothing).
+    let staging = match (out_dir, &parent) {
+        (Some(d), Some(p)) if !a.dry_run => Some(Staging::new(d, p)?),
+        _ => None,
+    };
+    // Canonical paths of the modules that change.
+    let mut changed: HashSet<PathBuf> = HashSet::new();
     // Each calibration is read once, when a task first needs it.
     let mut loaded: Vec<Option<Loaded>> = specs.iter().map(|_| None).collect();
     // Compensate every module of every task with its calibration, the task's other modules as
     // context; a task without a calibration is left alone (its files are copied).
-    let mut results: Vec<(PathBuf, rapid::Program, ProgramReport, usize)> = Vec::new();
+    let mut results: Vec<Done> = Vec::new();
+    let mut failed = 0;
     let mut left_alone: Vec<String> = Vec::new();
     // Backups whose Absolute Accuracy verdict was given (once each, not per task).
     let mut aa_asked: Vec<PathBuf> = Vec::new();
@@ -167,21 +192,46 @@ pub fn run(a: &CompensateArgs) -> Result<u8> {
         rapid::task::link(&mut modules);
         // Frames are looked up in the module first, then in the task's modules in order: the
         // whole task as context finds the same as the others would, and copies nothing.
-        let reports: Vec<ProgramReport> = (0..task.modules.len())
-            .map(|k| {
-                pool.install(|| {
-                    compensate_program(
-                        &modules[k],
-                        &modules,
-                        &l.comp,
-                        l.uncertainty.as_ref(),
-                        &opts,
-                    )
-                })
-            })
-            .collect();
-        for ((path, program), report) in task.modules.iter().zip(modules).zip(reports) {
-            results.push((path.clone(), program, report, i));
+        let mut done = Vec::new();
+        for (k, path) in task.modules.iter().enumerate() {
+            let mut report = pool.install(|| {
+                compensate_program(
+                    &modules[k],
+                    &modules,
+                    &l.comp,
+                    l.uncertainty.as_ref(),
+                    &opts,
+                )
+            });
+            let summary = report.summary();
+            failed += summary.failed;
+            let mut bytes = None;
+            if !a.dry_run && (failed == 0 || a.allow_partial) {
+                let b = marked(a, &specs[i].path, path, &modules[k], &report)?;
+                if b != modules[k].source() {
+                    let canon = std::fs::canonicalize(path)?;
+                    match &staging {
+                        Some(st) => st.put(&canon_root, &canon, &b)?,
+                        None => bytes = Some(b),
+                    }
+                    changed.insert(canon);
+                }
+            }
+            report.edits = Vec::new();
+            report.targets.retain(|t| {
+                t.status == Status::Failed || !t.warnings.is_empty() || t.deflection_mm.is_some()
+            });
+            done.push((path.clone(), report, summary, bytes));
+        }
+        drop(modules);
+        for (path, report, summary, bytes) in done {
+            results.push(Done {
+                path,
+                report,
+                summary,
+                bytes,
+                calibration: i,
+            });
         }
     }
     if results.is_empty() {
@@ -191,25 +241,25 @@ pub fn run(a: &CompensateArgs) -> Result<u8> {
             left_alone.join("\n  ")
         );
     }
-    let failed: usize = results.iter().map(|(_, _, r, _)| r.summary().failed).sum();
     let write = !a.dry_run && (failed == 0 || a.allow_partial);
-    let mut changed: HashMap<PathBuf, Vec<u8>> = HashMap::new();
     if write {
-        for (path, program, report, i) in &results {
-            let bytes = marked(a, &specs[*i].path, path, program, report)?;
-            if bytes != program.source() {
-                changed.insert(std::fs::canonicalize(path)?, bytes);
+        match (staging, out_dir) {
+            (Some(st), Some(out_dir)) => st.finish(&canon_root, out_dir, &changed)?,
+            _ => {
+                let mut in_place: HashMap<PathBuf, Vec<u8>> = HashMap::new();
+                for d in &mut results {
+                    if let Some(bytes) = d.bytes.take() {
+                        in_place.insert(std::fs::canonicalize(&d.path)?, bytes);
+                    }
+                }
+                write_in_place(&in_place)?;
             }
-        }
-        match (out_dir, &parent) {
-            (Some(out_dir), Some(parent)) => write_tree(&canon_root, out_dir, parent, &changed)?,
-            _ => write_in_place(&changed)?,
         }
     }
     if a.json {
         let modules: Vec<serde_json::Value> = results
             .iter()
-            .map(|(path, _, report, i)| {
+            .map(|Done { path, report, summary, calibration: i, .. }| {
                 let failed: Vec<serde_json::Value> = report
                     .targets
                     .iter()
@@ -223,8 +273,8 @@ pub fn run(a: &CompensateArgs) -> Result<u8> {
                 serde_json::json!({
                     "module": path.display().to_string(),
                     "calibration": specs[*i].path.display().to_string(),
-                    "changed": write && std::fs::canonicalize(path).is_ok_and(|c| changed.contains_key(&c)),
-                    "summary": report.summary(),
+                    "changed": write && std::fs::canonicalize(path).is_ok_and(|c| changed.contains(&c)),
+                    "summary": summary,
                     "failed": failed,
                     "warnings": report.warnings,
                 })
@@ -243,7 +293,13 @@ pub fn run(a: &CompensateArgs) -> Result<u8> {
         return Ok(if failed > 0 && !a.allow_partial { 3 } else { 0 });
     }
     let mut out = String::new();
-    for (path, _, report, _) in &results {
+    for Done {
+        path,
+        report,
+        summary,
+        ..
+    } in &results
+    {
         let dest = write.then(|| match out_dir {
             Some(out_dir) => out_dir.join(
                 std::fs::canonicalize(path)
@@ -254,10 +310,18 @@ pub fn run(a: &CompensateArgs) -> Result<u8> {
             None => path.clone(),
         });
         let dest = dest.filter(|_| {
-            out_dir.is_some() || std::fs::canonicalize(path).is_ok_and(|c| changed.contains_key(&c))
+            out_dir.is_some() || std::fs::canonicalize(path).is_ok_and(|c| changed.contains(&c))
         });
         // (Whether the tree is written is said once, below.)
-        print_text(&mut out, report, path, dest.as_deref(), a.dry_run, true);
+        print_text(
+            &mut out,
+            report,
+            summary,
+            path,
+            dest.as_deref(),
+            a.dry_run,
+            true,
+        );
     }
     for l in &left_alone {
         out.push_str(&format!("{l}\n"));
@@ -284,52 +348,84 @@ pub fn run(a: &CompensateArgs) -> Result<u8> {
     Ok(if failed > 0 && !a.allow_partial { 3 } else { 0 })
 }
 
-/// The whole tree into a temporary sibling of `out_dir`, then one rename: DIR appears complete
-/// or not at all. Changed modules get their new bytes; every other file is copied.
-fn write_tree(
-    canon_root: &Path,
-    out_dir: &Path,
-    parent: &Path,
-    changed: &HashMap<PathBuf, Vec<u8>>,
-) -> Result<()> {
-    let name = out_dir
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_else(|| "out".into());
-    // What a killed run (kill -9) left beside DIR goes first.
-    for p in rapidfix::output_guard::remove_stale_temporaries(out_dir) {
-        eprintln!(
-            "rapidfix: removed {} (left by a run that was killed)",
-            p.display()
-        );
+/// The new tree of `--out-dir DIR`, staged beside DIR under a temporary name: each changed
+/// module is written there as soon as it is made, so a large backup's rewritten modules are
+/// not all held in memory; [`Staging::finish`] copies every other file byte for byte and
+/// renames the folder to DIR. Dropped unfinished (an error, failed targets without
+/// --allow-partial) it removes itself: DIR stays absent or as it was. What a killed run
+/// (kill -9) left is removed when the next run starts.
+struct Staging {
+    tmp: PathBuf,
+    finished: bool,
+}
+
+impl Staging {
+    fn new(out_dir: &Path, parent: &Path) -> Result<Staging> {
+        for p in rapidfix::output_guard::remove_stale_temporaries(out_dir) {
+            eprintln!(
+                "rapidfix: removed {} (left by a run that was killed)",
+                p.display()
+            );
+        }
+        let name = out_dir
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_else(|| "out".into());
+        let tmp = parent.join(format!(".{name}.rapidfix-tmp-{}", std::process::id()));
+        std::fs::create_dir_all(&tmp)
+            .with_context(|| format!("cannot create {}", tmp.display()))?;
+        Ok(Staging {
+            tmp,
+            finished: false,
+        })
     }
-    let tmp = parent.join(format!(".{name}.rapidfix-tmp-{}", std::process::id()));
-    let result = (|| -> Result<()> {
+
+    /// Writes the new bytes of `file` (canonical, below `canon_root`).
+    fn put(&self, canon_root: &Path, file: &Path, bytes: &[u8]) -> Result<()> {
+        let rel = file.strip_prefix(canon_root).expect("below the root");
+        let dest = self.tmp.join(rel);
+        if let Some(d) = dest.parent() {
+            std::fs::create_dir_all(d).with_context(|| format!("cannot create {}", d.display()))?;
+        }
+        std::fs::write(&dest, bytes).with_context(|| format!("cannot write {}", dest.display()))
+    }
+
+    /// Copies every file of the input tree not in `changed` and renames the tree to `out_dir`.
+    fn finish(
+        mut self,
+        canon_root: &Path,
+        out_dir: &Path,
+        changed: &HashSet<PathBuf>,
+    ) -> Result<()> {
         for f in files_below(canon_root)? {
+            if changed.contains(&f) {
+                continue;
+            }
             let rel = f.strip_prefix(canon_root).expect("below the root");
-            let dest = tmp.join(rel);
+            let dest = self.tmp.join(rel);
             if let Some(d) = dest.parent() {
                 std::fs::create_dir_all(d)
                     .with_context(|| format!("cannot create {}", d.display()))?;
             }
-            match changed.get(&f) {
-                Some(bytes) => std::fs::write(&dest, bytes),
-                None => std::fs::copy(&f, &dest).map(|_| ()),
-            }
-            .with_context(|| format!("cannot write {}", dest.display()))?;
+            std::fs::copy(&f, &dest).with_context(|| format!("cannot write {}", dest.display()))?;
         }
         if out_dir.exists() {
             std::fs::remove_dir(out_dir)
                 .with_context(|| format!("cannot replace {}", out_dir.display()))?;
         }
-        std::fs::rename(&tmp, out_dir)
+        std::fs::rename(&self.tmp, out_dir)
             .with_context(|| format!("cannot write {}", out_dir.display()))?;
+        self.finished = true;
         Ok(())
-    })();
-    if result.is_err() {
-        let _ = std::fs::remove_dir_all(&tmp);
     }
-    result
+}
+
+impl Drop for Staging {
+    fn drop(&mut self) {
+        if !self.finished {
+            let _ = std::fs::remove_dir_all(&self.tmp);
+        }
+    }
 }
 
 /// `--in-place` on a folder: every changed module replaced, its original kept as `NAME.bak`
