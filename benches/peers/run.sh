@@ -2,6 +2,7 @@
 # rapidfix next to its peers, in one run on this machine (issue 15). Not run by CI.
 #
 #   benches/peers/run.sh            # REPS=5 interleaved repetitions, medians
+#   SKIP_IKFK=1 benches/peers/run.sh  # the calibration rows and the check only
 #
 # Creates a venv (target/peers-venv; VENV=... to choose) with numpy, scipy and
 # roboticstoolbox-python, generates the measurement files with rapidfix itself, runs every
@@ -67,6 +68,7 @@ for n in 1k 10k; do
     $REF "$W/m$n.csv" --table --compare "$W/s$n.json" --compare-table "$W/c$n.json" || echo "MISMATCH on $n"
 done
 
+if [ -n "${SKIP_IKFK:-}" ]; then echo "# load after: $(cut -d' ' -f1-3 /proc/loadavg)"; exit 0; fi
 echo
 echo "## IK / FK (nominal IRB 140, one thread)"
 cargo bench -q --bench ik_fk -- 200000 > "$W/ik_fk.txt"
