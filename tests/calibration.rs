@@ -271,3 +271,51 @@ fn repeated_rows_are_warned_about() {
         cal.warnings
     );
 }
+
+#[test]
+fn table_runs_converge_ignoring_null_directions_and_nothing_depends_on_the_thread_count() {
+    // 300 poses, the default pipeline (Table 4.1 runs, 5-fold CV): the unreduced runs ignore
+    // the null directions found at their start and converge in a few iterations (they used to
+    // creep to the 50-iteration limit); the table runs and the folds run on rayon's pool, and
+    // one or two threads give the same numbers, bit for bit.
+    use rapidfix::calibration::{RunOptions, Validation, run as run_all};
+    let m = robots::irb140();
+    let c = table35_campaign(&m, 300, 2);
+    let data = Data {
+        joints: &c.joints,
+        measured: &c.measured,
+        sigma: None,
+    };
+    let pd = (&data).into();
+    let opts = RunOptions {
+        calibration: CalibrationOptions::default(),
+        validation: Validation::Folds(5),
+        average_repeats: false,
+        reject_outliers: false,
+    };
+    let pool = |n| {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(n)
+            .build()
+            .unwrap()
+    };
+    let a = pool(1).install(|| run_all(&m, &pd, &opts).unwrap());
+    let b = pool(2).install(|| run_all(&m, &pd, &opts).unwrap());
+    let json = |r: &rapidfix::calibration::CalibrationRun| {
+        serde_json::to_string(&(&r.cal.table, &r.cal.params, &r.validation)).unwrap()
+    };
+    assert_eq!(json(&a), json(&b));
+    let table = &a.cal.table;
+    assert_eq!(table.len(), 6);
+    assert_eq!(table[0].null_directions_ignored, Some(5));
+    for row in &table[..5] {
+        assert_eq!(row.termination, Some(Termination::Converged), "{row:?}");
+        assert!(row.lm_iterations.unwrap() <= 5, "{row:?}");
+        // The unreduced models fit as well as the reduced one (to 1e-4 mm): the null
+        // directions do not change the fit.
+        let (r, f) = (row.residual.unwrap(), table[5].residual.unwrap());
+        assert!((r.mean_mm - f.mean_mm).abs() < 1e-4, "{row:?}");
+        assert!(r.mean_mm <= f.mean_mm + 1e-9, "{row:?}");
+    }
+    assert_eq!(table[5].null_directions_ignored, Some(0));
+}
