@@ -129,8 +129,7 @@ pub fn run(a: &CheckArgs) -> Result<u8> {
     };
     let mut loaded: Vec<Option<(String, Compensator)>> =
         a.calibration.iter().map(|_| None).collect();
-    let mut reports = Vec::new();
-    let mut any_calibrated = false;
+    let mut total = CheckSummary::default();
     for task in &tasks {
         let b = rapidfix::backup::backup_of(task, &backups);
         let (robot, comp, calibrated) = match &shared {
@@ -172,7 +171,6 @@ pub fn run(a: &CheckArgs) -> Result<u8> {
                     loaded[i] = Some((cal.model.name.clone(), c));
                 }
                 let (name, comp) = loaded[i].as_ref().expect("loaded above");
-                any_calibrated = true;
                 (name.clone(), comp, true)
             }
         };
@@ -200,13 +198,21 @@ pub fn run(a: &CheckArgs) -> Result<u8> {
             // Frames are looked up in the module first, then the task's modules in order: the
             // whole task as context finds the same (and copies nothing: a copy of the others
             // per module was quadratic, 77 s for 1000 modules of 100 targets).
-            reports.push(check_program(
-                &modules[k],
-                &modules,
-                comp,
-                calibrated,
-                &opts,
-            ));
+            let r = check_program(&modules[k], &modules, comp, calibrated, &opts);
+            // Printed module by module: a large backup's verdicts are not all held until the
+            // end (the summary line comes last).
+            let s = r.summary();
+            total.targets += s.targets;
+            total.failed += s.failed;
+            total.warned += s.warned;
+            total.confdata_misfits += s.confdata_misfits;
+            let mut text = String::new();
+            if a.json {
+                json_lines(&mut text, &r)?;
+            } else {
+                module_table(&mut text, &r, &s, &robot, calibrated);
+            }
+            emit(&text)?;
         }
     }
     let model_name = match &shared {
@@ -217,19 +223,12 @@ pub fn run(a: &CheckArgs) -> Result<u8> {
             names.join(", ")
         }
     };
-    let (model, calibrated) = (model_name, any_calibrated);
-    let mut total = CheckSummary::default();
-    for r in &reports {
-        let s = r.summary();
-        total.targets += s.targets;
-        total.failed += s.failed;
-        total.warned += s.warned;
-        total.confdata_misfits += s.confdata_misfits;
-    }
     let text = if a.json {
-        json_lines(&reports, &total, &model)?
+        let summary =
+            serde_json::json!({"summary": total, "robot": model_name, "units": "mm, degrees"});
+        serde_json::to_string(&summary)? + "\n"
     } else {
-        table(&reports, &total, &model, calibrated)
+        summary_line(&total)
     };
     emit(&text)?;
     for f in &backup_failures {
@@ -242,119 +241,122 @@ pub fn run(a: &CheckArgs) -> Result<u8> {
     })
 }
 
-fn json_lines(reports: &[CheckReport], total: &CheckSummary, robot: &str) -> Result<String> {
-    let mut out = String::new();
-    for r in reports {
-        for t in &r.targets {
-            out.push_str(&serde_json::to_string(t)?);
-            out.push('\n');
-        }
-    }
-    let summary = serde_json::json!({"summary": total, "robot": robot, "units": "mm, degrees"});
-    out.push_str(&serde_json::to_string(&summary)?);
-    out.push('\n');
-    Ok(out)
-}
-
-fn table(reports: &[CheckReport], total: &CheckSummary, robot: &str, calibrated: bool) -> String {
-    let mut out = String::new();
-    for r in reports {
-        let s = r.summary();
-        let _ = writeln!(
-            out,
-            "{}: {} robtargets on {robot}: {} fail, {} with warnings, {} confdata misfits",
-            r.file, s.targets, s.failed, s.warned, s.confdata_misfits
-        );
-        let _ = writeln!(
-            out,
-            "  {:>9}  {:<18} {:<18} {:>5} {:>7} {:>13} {:>8} {:>9} {:>8}{}  verdict",
-            "line:col",
-            "target",
-            "tool/wobj",
-            "reach",
-            "conf",
-            "limit margin",
-            "|q5|",
-            "shoulder",
-            "elbow",
-            if calibrated { "  error before" } else { "" }
-        );
-        for t in &r.targets {
-            let tw = match (&t.tool, &t.wobj) {
-                (Some(tl), Some(w)) => format!("{tl}/{w}"),
-                (Some(tl), None) => tl.clone(),
-                _ => "-".into(),
-            };
-            let reach = match t.reachable {
-                Some(true) => "yes",
-                Some(false) => "NO",
-                None => "-",
-            };
-            let conf = match t.confdata_fits {
-                Some(true) => "fits".to_string(),
-                Some(false) => "MISFIT".to_string(),
-                None => "-".to_string(),
-            };
-            let margin = t
-                .limit_margin_deg
-                .map(|m| format!("{:.2}°", m.iter().fold(f64::INFINITY, |a, b| a.min(*b))))
-                .unwrap_or_else(|| "-".into());
-            let (q5, sh, el) = t
-                .singularity
-                .map(|s| {
-                    (
-                        format!("{:.2}°", s.wrist_deg),
-                        format!("{:.0} mm", s.shoulder_mm),
-                        format!("{:.2}°", s.elbow_deg),
-                    )
-                })
-                .unwrap_or_else(|| ("-".into(), "-".into(), "-".into()));
-            let before = if calibrated {
-                t.predicted_error_mm
-                    .map(|e| format!("  {e:>8.3} mm"))
-                    .unwrap_or_else(|| format!("  {:>11}", "-"))
-            } else {
-                String::new()
-            };
-            let verdict = if !t.failures.is_empty() {
-                "FAIL"
-            } else if !t.warnings.is_empty() {
-                "warn"
-            } else {
-                "ok"
-            };
-            let _ = writeln!(
-                out,
-                "  {:>9}  {:<18} {:<18} {:>5} {:>7} {:>13} {:>8} {:>9} {:>8}{before}  {verdict}",
-                format!("{}:{}", t.line, t.column),
-                truncate(&t.label, 18),
-                truncate(&tw, 18),
-                reach,
-                conf,
-                margin,
-                q5,
-                sh,
-                el
-            );
-        }
-        for t in &r.targets {
-            for f in &t.failures {
-                let _ = writeln!(
-                    out,
-                    "{}:{}:{}: {}: fails: {f}",
-                    r.file, t.line, t.column, t.label
-                );
-            }
-            for w in &t.warnings {
-                let _ = writeln!(
-                    out,
-                    "{}:{}:{}: {}: warning: {w}",
-                    r.file, t.line, t.column, t.label
-                );
-            }
-        }
+/// One JSON object per target of `r`, one per line.
+fn json_lines(out: &mut String, r: &CheckReport) -> Result<()> {
+    for t in &r.targets {
+        out.push_str(&serde_json::to_string(t)?);
         out.push('\n');
     }
+    Ok(())
+}
+
+/// The table of one module, its failures and warnings.
+fn module_table(
+    out: &mut String,
+    r: &CheckReport,
+    s: &CheckSummary,
+    robot: &str,
+    calibrated: bool,
+) {
+    let _ = writeln!(
+        out,
+        "{}: {} robtargets on {robot}: {} fail, {} with warnings, {} confdata misfits",
+        r.file, s.targets, s.failed, s.warned, s.confdata_misfits
+    );
+    let _ = writeln!(
+        out,
+        "  {:>9}  {:<18} {:<18} {:>5} {:>7} {:>13} {:>8} {:>9} {:>8}{}  verdict",
+        "line:col",
+        "target",
+        "tool/wobj",
+        "reach",
+        "conf",
+        "limit margin",
+        "|q5|",
+        "shoulder",
+        "elbow",
+        if calibrated { "  error before" } else { "" }
+    );
+    for t in &r.targets {
+        let tw = match (&t.tool, &t.wobj) {
+            (Some(tl), Some(w)) => format!("{tl}/{w}"),
+            (Some(tl), None) => tl.clone(),
+            _ => "-".into(),
+        };
+        let reach = match t.reachable {
+            Some(true) => "yes",
+            Some(false) => "NO",
+            None => "-",
+        };
+        let conf = match t.confdata_fits {
+            Some(true) => "fits".to_string(),
+            Some(false) => "MISFIT".to_string(),
+            None => "-".to_string(),
+        };
+        let margin = t
+            .limit_margin_deg
+            .map(|m| format!("{:.2}°", m.iter().fold(f64::INFINITY, |a, b| a.min(*b))))
+            .unwrap_or_else(|| "-".into());
+        let (q5, sh, el) = t
+            .singularity
+            .map(|s| {
+                (
+                    format!("{:.2}°", s.wrist_deg),
+                    format!("{:.0} mm", s.shoulder_mm),
+                    format!("{:.2}°", s.elbow_deg),
+                )
+            })
+            .unwrap_or_else(|| ("-".into(), "-".into(), "-".into()));
+        let before = if calibrated {
+            t.predicted_error_mm
+                .map(|e| format!("  {e:>8.3} mm"))
+                .unwrap_or_else(|| format!("  {:>11}", "-"))
+        } else {
+            String::new()
+        };
+        let verdict = if !t.failures.is_empty() {
+            "FAIL"
+        } else if !t.warnings.is_empty() {
+            "warn"
+        } else {
+            "ok"
+        };
+        let _ = writeln!(
+            out,
+            "  {:>9}  {:<18} {:<18} {:>5} {:>7} {:>13} {:>8} {:>9} {:>8}{before}  {verdict}",
+            format!("{}:{}", t.line, t.column),
+            truncate(&t.label, 18),
+            truncate(&tw, 18),
+            reach,
+            conf,
+            margin,
+            q5,
+            sh,
+            el
+        );
+    }
+    for t in &r.targets {
+        for f in &t.failures {
+            let _ = writeln!(
+                out,
+                "{}:{}:{}: {}: fails: {f}",
+                r.file, t.line, t.column, t.label
+            );
+        }
+        for w in &t.warnings {
+            let _ = writeln!(
+                out,
+                "{}:{}:{}: {}: warning: {w}",
+                r.file, t.line, t.column, t.label
+            );
+        }
+    }
+    out.push('\n');
+}
+
+/// The last line of the table: the counts over every module.
+fn summary_line(total: &CheckSummary) -> String {
+    let mut out = String::new();
     let _ = writeln!(
         out,
         "summary: {} robtargets, {} fail, {} with warnings only, {} confdata misfits{}",
