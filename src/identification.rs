@@ -83,9 +83,10 @@ pub struct LmOptions {
     pub stall_window: usize,
     /// Relative cost decrease of the stall test.
     pub stall_rel_tol: f64,
-    /// Null directions: on the QR path, singular directions of the column-scaled Jacobian
-    /// with `σ_i < null_rel_tol · σ_max` are left out of the step (the step is the damped
-    /// least-squares step within the span of the other right singular vectors), so a model
+    /// Null directions: at the start, the singular directions of the column-scaled Jacobian
+    /// with `σ_i < null_rel_tol · σ_max` (and columns whose norm is below `null_rel_tol` of
+    /// the largest) are found, and every step is the damped least-squares step within the
+    /// span of the other right singular vectors (a subspace fixed at the start), so a model
     /// with exact redundancies converges instead of creeping along its null space; 0 = off
     /// (every step uses every direction). [`LmResult::null_directions`] counts them.
     pub null_rel_tol: f64,
