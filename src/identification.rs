@@ -1508,6 +1508,17 @@ impl BlockReducer {
 mod tests {
     use super::*;
 
+    /// The campaign's data in the robot base (no registration), without weights.
+    fn unregistered<'a>(m: &'a Model, c: &'a crate::simulation::Campaign) -> Problem<'a> {
+        Problem {
+            model: m,
+            pre: Pose::identity(),
+            joints: &c.joints,
+            measured: &c.measured,
+            sigma: None,
+        }
+    }
+
     #[test]
     fn stall_test_stops_a_creeping_run_near_where_the_limit_would() {
         // All 30 parameters of the IRB 140 (exact redundancies): LM creeps along the null
@@ -1515,13 +1526,7 @@ mod tests {
         // early with `Stalled`, at a cost within that fraction of the 50-iteration run's.
         let m = crate::robots::irb140();
         let c = crate::simulation::table35_campaign(&m, 200, 3);
-        let problem = Problem {
-            model: &m,
-            pre: Pose::identity(),
-            joints: &c.joints,
-            measured: &c.measured,
-            sigma: None,
-        };
+        let problem = unregistered(&m, &c);
         let all: Vec<usize> = (0..m.n_params()).collect();
         let full = levenberg_marquardt(&problem, &m.nominal, &all, &LmOptions::default());
         assert_eq!(full.termination, Termination::IterationLimit);
@@ -1548,13 +1553,7 @@ mod tests {
         // model's fit, without moving along them.
         let m = crate::robots::irb140();
         let c = crate::simulation::table35_campaign(&m, 200, 3);
-        let problem = Problem {
-            model: &m,
-            pre: Pose::identity(),
-            joints: &c.joints,
-            measured: &c.measured,
-            sigma: None,
-        };
+        let problem = unregistered(&m, &c);
         let all: Vec<usize> = (0..m.n_params()).collect();
         let opts = LmOptions {
             null_rel_tol: 1e-10,
