@@ -671,26 +671,10 @@ impl Ik {
         flange: &Pose,
         hint: &[f64; 6],
     ) -> Result<[Result<Raw, IkError>; 8], IkError> {
-        self.raw_branches_masked(flange, hint, 0xff)
-    }
-
-    /// [`Ik::raw_branches`] computing only the arm solutions whose bit is set in `mask`; the
-    /// others are `Err(InvalidConfData)` placeholders (no allocation).
-    fn raw_branches_masked(
-        &self,
-        flange: &Pose,
-        hint: &[f64; 6],
-        mask: u8,
-    ) -> Result<[Result<Raw, IkError>; 8], IkError> {
         let pre = self.prelude(flange, hint)?;
-        Ok(std::array::from_fn(|idx| {
-            if mask & (1 << idx) == 0 {
-                return Err(IkError::InvalidConfData { cfx: idx as i32 });
-            }
-            match &pre {
-                Ok(pre) => self.branch(pre, hint, idx),
-                Err(e) => Err(e.clone()),
-            }
+        Ok(std::array::from_fn(|idx| match &pre {
+            Ok(pre) => self.branch(pre, hint, idx),
+            Err(e) => Err(e.clone()),
         }))
     }
 

@@ -842,6 +842,20 @@ pub fn compliance(
             .collect();
         ErrorStats::from_distances(&d).rms_mm
     };
+    // One repetition's calibration: `n` simulated compliant poses, the geometric calibration
+    // and the compliance fit on top of it.
+    let calibrate_compliant = |n: usize, seed: u64| {
+        let (joints, measured) = compliant_campaign(model, &truth, &truth_c, n, seed, &opts.noise);
+        let data = Data {
+            joints: &joints,
+            measured: &measured,
+            sigma: None,
+        };
+        let cal = calibrate(model, &data, &calib_opts).map_err(|e| bad(e.to_string()))?;
+        let pd = crate::calibration::PoseData::from(&data);
+        let fit = cm::fit(&cal, &pd, Some(&opts.table), &c_opts).map_err(|e| bad(e.to_string()))?;
+        Ok::<_, StudyError>((cal, fit))
+    };
     let tasks: Vec<(usize, usize)> = (0..opts.sizes.len())
         .flat_map(|s| (0..study.reps).map(move |r| (s, r)))
         .collect();
@@ -849,18 +863,8 @@ pub fn compliance(
         .par_iter()
         .map(|&(s, r)| {
             let seed = rep_seed(study.seed, r);
-            let (joints, measured) =
-                compliant_campaign(model, &truth, &truth_c, opts.sizes[s], seed, &opts.noise);
+            let (cal, fit) = calibrate_compliant(opts.sizes[s], seed)?;
             let vq = validation_joints(model, study.validation_poses, seed);
-            let data = Data {
-                joints: &joints,
-                measured: &measured,
-                sigma: None,
-            };
-            let cal = calibrate(model, &data, &calib_opts).map_err(|e| bad(e.to_string()))?;
-            let pd = crate::calibration::PoseData::from(&data);
-            let fit =
-                cm::fit(&cal, &pd, Some(&opts.table), &c_opts).map_err(|e| bad(e.to_string()))?;
             let g = true_rms(&cal.model, &cal.params, None, &vq);
             let c = true_rms(&cal.model, &fit.params, fit.calibrated.as_ref(), &vq);
             progress();
@@ -897,23 +901,7 @@ pub fn compliance(
         .into_par_iter()
         .map(|r| {
             let seed = rep_seed(study.seed, r);
-            let (joints, measured) = compliant_campaign(
-                model,
-                &truth,
-                &truth_c,
-                opts.landing_poses,
-                seed,
-                &opts.noise,
-            );
-            let data = Data {
-                joints: &joints,
-                measured: &measured,
-                sigma: None,
-            };
-            let cal = calibrate(model, &data, &calib_opts).map_err(|e| bad(e.to_string()))?;
-            let pd = crate::calibration::PoseData::from(&data);
-            let fit =
-                cm::fit(&cal, &pd, Some(&opts.table), &c_opts).map_err(|e| bad(e.to_string()))?;
+            let (cal, fit) = calibrate_compliant(opts.landing_poses, seed)?;
             let geo = Compensator::new(&cal.model, &cal.params, ProgramFrame::Base, copts)
                 .map_err(|e| bad(e.to_string()))?;
             let mut aware = Compensator::new(&cal.model, &fit.params, ProgramFrame::Base, copts)

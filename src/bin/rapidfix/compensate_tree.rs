@@ -42,12 +42,16 @@ fn files_below(root: &Path) -> Result<Vec<PathBuf>> {
 /// the model, the report and the edits of every target until the end.
 struct Done {
     path: PathBuf,
+    /// `path` canonicalised (once): the key of the tree's files.
+    canon: PathBuf,
     report: ProgramReport,
     summary: Summary,
     /// `--in-place`: the rewritten module when it differs from the input (computed while
     /// nothing has failed, or with --allow-partial). With --out-dir it is already in the
     /// staged tree.
     bytes: Option<Vec<u8>>,
+    /// Its rewritten bytes differ from the input.
+    changed: bool,
     /// Index of its calibration in the specs.
     calibration: usize,
 }
@@ -130,8 +134,6 @@ pub fn run(a: &CompensateArgs) -> Result<u8> {
         (Some(d), Some(p)) if !a.dry_run => Some(Staging::new(d, p)?),
         _ => None,
     };
-    // Canonical paths of the modules that change.
-    let mut changed: HashSet<PathBuf> = HashSet::new();
     // Each calibration is read once, when a task first needs it.
     let mut loaded: Vec<Option<Loaded>> = specs.iter().map(|_| None).collect();
     // Compensate every module of every task with its calibration, the task's other modules as
@@ -192,7 +194,6 @@ pub fn run(a: &CompensateArgs) -> Result<u8> {
         rapid::task::link(&mut modules);
         // Frames are looked up in the module first, then in the task's modules in order: the
         // whole task as context finds the same as the others would, and copies nothing.
-        let mut done = Vec::new();
         for (k, path) in task.modules.iter().enumerate() {
             let mut report = pool.install(|| {
                 compensate_program(
@@ -205,34 +206,34 @@ pub fn run(a: &CompensateArgs) -> Result<u8> {
             });
             let summary = report.summary();
             failed += summary.failed;
-            let mut bytes = None;
+            let canon = std::fs::canonicalize(path)
+                .with_context(|| format!("cannot read {}", path.display()))?;
+            let (mut bytes, mut changed) = (None, false);
             if !a.dry_run && (failed == 0 || a.allow_partial) {
                 let b = marked(a, &specs[i].path, path, &modules[k], &report)?;
                 if b != modules[k].source() {
-                    let canon = std::fs::canonicalize(path)?;
                     match &staging {
                         Some(st) => st.put(&canon_root, &canon, &b)?,
                         None => bytes = Some(b),
                     }
-                    changed.insert(canon);
+                    changed = true;
                 }
             }
             report.edits = Vec::new();
             report.targets.retain(|t| {
                 t.status == Status::Failed || !t.warnings.is_empty() || t.deflection_mm.is_some()
             });
-            done.push((path.clone(), report, summary, bytes));
-        }
-        drop(modules);
-        for (path, report, summary, bytes) in done {
             results.push(Done {
-                path,
+                path: path.clone(),
+                canon,
                 report,
                 summary,
                 bytes,
+                changed,
                 calibration: i,
             });
         }
+        drop(modules);
     }
     if results.is_empty() {
         bail!(
@@ -244,12 +245,19 @@ pub fn run(a: &CompensateArgs) -> Result<u8> {
     let write = !a.dry_run && (failed == 0 || a.allow_partial);
     if write {
         match (staging, out_dir) {
-            (Some(st), Some(out_dir)) => st.finish(&canon_root, out_dir, &changed)?,
+            (Some(st), Some(out_dir)) => {
+                let changed: HashSet<PathBuf> = results
+                    .iter()
+                    .filter(|d| d.changed)
+                    .map(|d| d.canon.clone())
+                    .collect();
+                st.finish(&canon_root, out_dir, &changed)?
+            }
             _ => {
                 let mut in_place: HashMap<PathBuf, Vec<u8>> = HashMap::new();
                 for d in &mut results {
                     if let Some(bytes) = d.bytes.take() {
-                        in_place.insert(std::fs::canonicalize(&d.path)?, bytes);
+                        in_place.insert(d.canon.clone(), bytes);
                     }
                 }
                 write_in_place(&in_place)?;
@@ -259,7 +267,7 @@ pub fn run(a: &CompensateArgs) -> Result<u8> {
     if a.json {
         let modules: Vec<serde_json::Value> = results
             .iter()
-            .map(|Done { path, report, summary, calibration: i, .. }| {
+            .map(|Done { path, report, summary, changed, calibration: i, .. }| {
                 let failed: Vec<serde_json::Value> = report
                     .targets
                     .iter()
@@ -273,7 +281,7 @@ pub fn run(a: &CompensateArgs) -> Result<u8> {
                 serde_json::json!({
                     "module": path.display().to_string(),
                     "calibration": specs[*i].path.display().to_string(),
-                    "changed": write && std::fs::canonicalize(path).is_ok_and(|c| changed.contains(&c)),
+                    "changed": write && *changed,
                     "summary": summary,
                     "failed": failed,
                     "warnings": report.warnings,
@@ -295,23 +303,18 @@ pub fn run(a: &CompensateArgs) -> Result<u8> {
     let mut out = String::new();
     for Done {
         path,
+        canon,
         report,
         summary,
+        changed,
         ..
     } in &results
     {
         let dest = write.then(|| match out_dir {
-            Some(out_dir) => out_dir.join(
-                std::fs::canonicalize(path)
-                    .ok()
-                    .and_then(|c| c.strip_prefix(&canon_root).ok().map(Path::to_path_buf))
-                    .unwrap_or_default(),
-            ),
+            Some(out_dir) => out_dir.join(canon.strip_prefix(&canon_root).unwrap_or(Path::new(""))),
             None => path.clone(),
         });
-        let dest = dest.filter(|_| {
-            out_dir.is_some() || std::fs::canonicalize(path).is_ok_and(|c| changed.contains(&c))
-        });
+        let dest = dest.filter(|_| out_dir.is_some() || *changed);
         // (Whether the tree is written is said once, below.)
         print_text(
             &mut out,
@@ -336,11 +339,11 @@ pub fn run(a: &CompensateArgs) -> Result<u8> {
             Some(d) => out.push_str(&format!(
                 "wrote the tree {} ({} modules changed)\n",
                 d.display(),
-                changed.len()
+                results.iter().filter(|d| d.changed).count()
             )),
             None => out.push_str(&format!(
                 "rewrote {} modules in place, each original kept as MODULE.bak\n",
-                changed.len()
+                results.iter().filter(|d| d.changed).count()
             )),
         }
     }
