@@ -23,6 +23,9 @@ use crate::stats::ErrorStats;
 use nalgebra::{DMatrix, DVector, Matrix3, Vector3};
 use serde::Serialize;
 
+/// Position residuals (mm) and, with orientation data, orientation errors (rad), per row.
+type Residuals = (Vec<Vector3<f64>>, Option<Vec<Vector3<f64>>>);
+
 /// Why the iteration stopped.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "snake_case")]
@@ -578,12 +581,15 @@ impl<'a> RowEvaluator<'a> {
 }
 
 impl PoseProblem<'_> {
-    /// Calls `f(jacobian_row, residual)` for every weighted row (free columns only).
+    /// Calls `f(jacobian_row, residual)` for every weighted row (free columns only); with
+    /// `res`, also collects the unweighted residuals (bit for bit those of
+    /// [`PoseProblem::residuals`] with the same `qsc`: the Jacobian's chain computes the pose).
     fn for_each_row(
         &self,
         params: &[f64],
         free: &[usize],
         qsc: Option<&[JointSinCos]>,
+        mut res: Option<&mut Residuals>,
         mut f: impl FnMut(&[f64], f64),
     ) {
         let m = self.joints.len();
@@ -592,6 +598,11 @@ impl PoseProblem<'_> {
         let mut ev = self.evaluator_with(params, qsc);
         let mut row = Vec::with_capacity(6 * nt);
         let mut line = vec![0.0; free.len()];
+        if let Some(res) = res.as_deref_mut() {
+            res.0.clear();
+            res.0.reserve(m);
+            res.1 = self.orientation.map(|_| Vec::with_capacity(m));
+        }
         for i in 0..m {
             let pose = ev.row_jacobian(i, orient, &mut row);
             let w = self.weight(i);
@@ -602,6 +613,9 @@ impl PoseProblem<'_> {
                 }
                 f(&line, r[k] * w[k]);
             }
+            if let Some(res) = res.as_deref_mut() {
+                res.0.push(r);
+            }
             if let Some(o) = &self.orientation {
                 let wr = self.rot_weight(i);
                 let e = rotation_error(&o.measured[i], &pose.r);
@@ -611,6 +625,9 @@ impl PoseProblem<'_> {
                     }
                     f(&line, e[k] * wr);
                 }
+                if let Some(rot) = res.as_deref_mut().and_then(|r| r.1.as_mut()) {
+                    rot.push(e);
+                }
             }
         }
     }
@@ -618,12 +635,13 @@ impl PoseProblem<'_> {
     /// The normal equations `JᵀJ` and `Jᵀb` of the weighted free columns, accumulated block by
     /// block (memory independent of the number of poses).
     pub fn normal_equations(&self, params: &[f64], free: &[usize]) -> (DMatrix<f64>, DVector<f64>) {
-        let (g, jtb, _) = self.normal_equations_and_reduced(params, free, false, None);
+        let (g, jtb, _) = self.normal_equations_and_reduced(params, free, false, None, None);
         (g, jtb)
     }
 
     /// [`PoseProblem::normal_equations`] and, with `reduced`, [`PoseProblem::reduced_system`]
-    /// from the same pass over the rows (identical results to the two separate calls).
+    /// from the same pass over the rows (identical results to the two separate calls); with
+    /// `res`, the residuals too (as [`PoseProblem::residuals`]).
     #[allow(clippy::type_complexity)]
     fn normal_equations_and_reduced(
         &self,
@@ -631,6 +649,7 @@ impl PoseProblem<'_> {
         free: &[usize],
         reduced: bool,
         qsc: Option<&[JointSinCos]>,
+        res: Option<&mut Residuals>,
     ) -> (
         DMatrix<f64>,
         DVector<f64>,
@@ -657,7 +676,7 @@ impl PoseProblem<'_> {
             g.gemm(1.0, &a, &a.transpose(), 1.0);
             jtb.gemv(1.0, &a, &bb.rows(0, k), 1.0);
         };
-        self.for_each_row(params, free, qsc, |row, b| {
+        self.for_each_row(params, free, qsc, res, |row, b| {
             if let Some(red) = red.as_mut() {
                 red.push(row, b);
             }
@@ -681,7 +700,7 @@ impl PoseProblem<'_> {
     /// (`‖JΔ − b‖² = ‖RΔ − c‖² + const`), by a streaming QR (as [`RowReducer`]).
     pub fn reduced_system(&self, params: &[f64], free: &[usize]) -> (DMatrix<f64>, DVector<f64>) {
         let mut red = BlockReducer::new(free.len());
-        self.for_each_row(params, free, None, |row, b| red.push(row, b));
+        self.for_each_row(params, free, None, None, |row, b| red.push(row, b));
         let (r, c, _) = red.finish();
         (r, c)
     }
@@ -877,11 +896,11 @@ pub struct StartSystem {
     params: Vec<f64>,
     cols: Vec<usize>,
     qsc: Option<Vec<JointSinCos>>,
-    res: (Vec<Vector3<f64>>, Option<Vec<Vector3<f64>>>),
+    res: Residuals,
     g: DMatrix<f64>,
     jtb: DVector<f64>,
-    r: DMatrix<f64>,
-    c: DVector<f64>,
+    /// The triangular factor and reduced right-hand side of all the columns, when computed.
+    reduced: Option<(DMatrix<f64>, DVector<f64>)>,
 }
 
 impl StartSystem {
@@ -891,10 +910,14 @@ impl StartSystem {
             .compliance
             .is_none()
             .then(|| joint_sin_cos(problem.joints));
-        let res = problem.residuals_with(params, qsc.as_deref());
-        let (g, jtb, red) =
-            problem.normal_equations_and_reduced(params, cols, true, qsc.as_deref());
-        let (r, c) = red.expect("requested");
+        let mut res = Residuals::default();
+        let (g, jtb, reduced) = problem.normal_equations_and_reduced(
+            params,
+            cols,
+            true,
+            qsc.as_deref(),
+            Some(&mut res),
+        );
         StartSystem {
             params: params.to_vec(),
             cols: cols.to_vec(),
@@ -902,18 +925,21 @@ impl StartSystem {
             res,
             g,
             jtb,
-            r,
-            c,
+            reduced,
         }
     }
 
     /// The first iteration's normal equations and (unscaled) triangular system of `free`, a
-    /// subset of the columns; `None` when it is not one.
+    /// subset of the columns (the latter when computed); `None` when it is not one.
     #[allow(clippy::type_complexity)]
     fn select(
         &self,
         free: &[usize],
-    ) -> Option<(DMatrix<f64>, DVector<f64>, DMatrix<f64>, DVector<f64>)> {
+    ) -> Option<(
+        DMatrix<f64>,
+        DVector<f64>,
+        Option<(DMatrix<f64>, DVector<f64>)>,
+    )> {
         let pos: Vec<usize> = free
             .iter()
             .map(|p| self.cols.iter().position(|c| c == p))
@@ -921,15 +947,18 @@ impl StartSystem {
         let k = pos.len();
         let g = DMatrix::from_fn(k, k, |a, b| self.g[(pos[a], pos[b])]);
         let jtb = DVector::from_fn(k, |a, _| self.jtb[pos[a]]);
+        let Some((r, c)) = &self.reduced else {
+            return Some((g, jtb, None));
+        };
         if pos.iter().enumerate().all(|(a, &p)| a == p) && k == self.cols.len() {
-            return Some((g, jtb, self.r.clone(), self.c.clone()));
+            return Some((g, jtb, Some((r.clone(), c.clone()))));
         }
         // ‖J_S x − b‖² = ‖R[:, S] x − c‖² + const: R_S and its c from a QR of R[:, S].
-        let rs = DMatrix::from_fn(self.r.nrows(), k, |i, j| self.r[(i, pos[j])]);
-        let mut rhs = self.c.clone();
+        let rs = DMatrix::from_fn(r.nrows(), k, |i, j| r[(i, pos[j])]);
+        let mut rhs = c.clone();
         let qr = rs.qr();
         qr.q_tr_mul(&mut rhs);
-        Some((g, jtb, qr.r(), rhs.rows(0, k).into_owned()))
+        Some((g, jtb, Some((qr.r(), rhs.rows(0, k).into_owned()))))
     }
 }
 
@@ -954,6 +983,11 @@ fn levenberg_marquardt_from(
     let mut params = start.to_vec();
     let mut first = shared.and_then(|s| s.select(free));
     let shared = shared.filter(|_| first.is_some());
+    let nf = free.len();
+    // The QR path's reduced system comes from the same pass as the normal equations when the
+    // previous iteration took that path (the choice rarely changes between iterations).
+    // (With null directions to find, the start needs R.)
+    let mut prev_qr = opts.null_rel_tol > 0.0;
     // The joints' sines and cosines, once for all passes of this run (when they do not depend
     // on the parameters).
     let own_qsc = match shared {
@@ -967,8 +1001,21 @@ fn levenberg_marquardt_from(
         Some(s) => s.qsc.as_deref(),
         None => own_qsc.as_deref(),
     };
+    // Without a shared start, the first pass gives the start's residuals and its normal
+    // equations together.
     let mut res = match shared {
         Some(s) => s.res.clone(),
+        None if nf > 0 => {
+            let mut res = Residuals::default();
+            first = Some(problem.normal_equations_and_reduced(
+                &params,
+                free,
+                prev_qr,
+                qsc,
+                Some(&mut res),
+            ));
+            res
+        }
         None => problem.residuals_with(&params, qsc),
     };
     let mut cost = problem.cost(&res);
@@ -982,7 +1029,6 @@ fn levenberg_marquardt_from(
     let mut costs = vec![cost];
     let mut iterations = 0;
     let mut termination = Termination::IterationLimit;
-    let nf = free.len();
     if nf == 0 {
         return finish(
             problem,
@@ -996,18 +1042,14 @@ fn levenberg_marquardt_from(
             None,
         );
     }
-    // The QR path's reduced system comes from the same pass as the normal equations when the
-    // previous iteration took that path (the choice rarely changes between iterations).
-    // (With null directions to find, the start needs R.)
-    let mut prev_qr = opts.null_rel_tol > 0.0;
     // The normal equations at the current parameters, when no step was accepted after them
     // (the standard deviations need them at the end).
     let mut g_final: Option<DMatrix<f64>> = None;
     let mut projection: Option<NullProjection> = None;
     while iterations < opts.max_iterations {
         let (g, jtb_raw, pre_reduced) = match first.take() {
-            Some((g, jtb, r, c)) => (g, jtb, Some((r, c))),
-            None => problem.normal_equations_and_reduced(&params, free, prev_qr, qsc),
+            Some(system) => system,
+            None => problem.normal_equations_and_reduced(&params, free, prev_qr, qsc, None),
         };
         // Column scaling to unit norm: a change of variables Δ = S Δs that leaves the minimiser
         // of each damped subproblem unchanged when the damping is expressed in original units.
@@ -1081,6 +1123,10 @@ fn levenberg_marquardt_from(
             (None, None)
         };
         let mut accepted = false;
+        // The first trial of an iteration is usually accepted: its pass computes the next
+        // iteration's normal equations along with its residuals (one sweep over the poses
+        // instead of two), unless no iteration can follow and nothing needs them.
+        let mut speculate = iterations + 1 < opts.max_iterations || opts.std_dev;
         while mu < 1e16 {
             let projected_step = projected_normal.as_ref().and_then(|pn| pn.solve(mu));
             let step_s = match (&gram, &jtb) {
@@ -1126,10 +1172,18 @@ fn levenberg_marquardt_from(
             for (c, &p) in free.iter().enumerate() {
                 trial[p] += step_s[c] * scale[c];
             }
-            let trial_res = problem.residuals_with(&trial, qsc);
+            let (trial_res, trial_system) = if std::mem::take(&mut speculate) {
+                let mut r = Residuals::default();
+                let system =
+                    problem.normal_equations_and_reduced(&trial, free, prev_qr, qsc, Some(&mut r));
+                (r, Some(system))
+            } else {
+                (problem.residuals_with(&trial, qsc), None)
+            };
             let trial_cost = problem.cost(&trial_res);
             if trial_cost.is_finite() && trial_cost < cost {
                 let rel = (cost - trial_cost) / cost.max(f64::MIN_POSITIVE);
+                first = trial_system;
                 params = trial;
                 res = trial_res;
                 cost = trial_cost;
@@ -1160,7 +1214,11 @@ fn levenberg_marquardt_from(
             }
             mu *= opts.lambda;
         }
-        g_final = if accepted { None } else { Some(g.clone()) };
+        g_final = if accepted {
+            first.as_ref().map(|(g, _, _)| g.clone())
+        } else {
+            Some(g.clone())
+        };
         if !accepted && termination != Termination::Converged {
             termination = Termination::NoImprovement;
         }
