@@ -29,9 +29,9 @@ use crate::identifiability::analyse_pose_keeping;
 use crate::identifiability::{Analysis, AnalysisOptions};
 use crate::identification::{
     IterationStats, LmOptions, LmResult, OrientationData, PoseProblem, StartSystem, Termination,
-    ToolAssignment, levenberg_marquardt_pose, levenberg_marquardt_shared,
+    ToolAssignment, fold_normal_equations, levenberg_marquardt_pose, levenberg_marquardt_shared,
 };
-use crate::kinematics::{Model, OpKind, Pose, nearest_rotation};
+use crate::kinematics::{Model, OpKind, Pose, joint_sin_cos, nearest_rotation};
 use crate::registration::kabsch;
 use crate::stats::{AngleStats, ErrorStats};
 use nalgebra::{Matrix3, Vector3};
@@ -2048,6 +2048,142 @@ pub fn run_with_progress(
     })
 }
 
+/// Held-out distances of one fold (positions, and orientations when there are any).
+type FoldErrors = (Vec<f64>, Option<Vec<f64>>);
+
+/// The cross-validation folds' fits and held-out distances, as `calibrate_poses` with
+/// `fold_opts` (`identify_only`) from the warm start `cal.params` on each fold's training
+/// rows and `row_errors` on its held-out rows, in the common case: positions of one
+/// reflector, unweighted, no tool fit. `None` otherwise (the caller runs them one by one).
+///
+/// What the folds share comes from the poses once: the chain's points at the warm start
+/// (each fold's Kabsch registration), and each fold's first normal equations from one sweep
+/// ([`fold_normal_equations`]); each fold's Levenberg-Marquardt then starts from them.
+/// The figures agree with the fold-by-fold path to rounding.
+fn shared_fold_fits(
+    cal: &Calibration,
+    train: &PoseSet,
+    group: &[usize],
+    k: usize,
+    fold_opts: &CalibrationOptions,
+) -> Option<Vec<Result<FoldErrors, CalibrationError>>> {
+    use rayon::prelude::*;
+    let model = &cal.model;
+    let n = model.n_params();
+    let m = train.joints.len();
+    let free = fold_opts.identify_only.as_ref()?;
+    if train.orientations.is_some()
+        || train.points.is_some()
+        || train.sigma.is_some()
+        || fold_opts.fit_tool_start
+        || cal.params.len() != n
+        || free.is_empty()
+        || free.iter().any(|&p| p >= n)
+    {
+        return None;
+    }
+    let mut free = free.clone();
+    free.sort_unstable();
+    let base_idx = base_params(model).ok()?;
+    let fold_of: Vec<usize> = group.iter().map(|g| g % k).collect();
+    // Every fold needs the equations calibrate_poses asks for (else it reports the error).
+    let mut distinct = vec![std::collections::HashSet::new(); k];
+    for (i, &g) in group.iter().enumerate() {
+        distinct[fold_of[i]].insert(g);
+    }
+    let groups: usize = distinct.iter().map(|d| d.len()).sum();
+    let unknowns = n.saturating_sub(3).max(1);
+    if (0..k).any(|f| 3 * (groups - distinct[f].len()) < unknowns) {
+        return None;
+    }
+    // The warm start with the base folded into the common frame B (as calibrate_poses does
+    // with each fold's registration): the chain's points there, in B's parent frame.
+    let b = base_pose(model, &cal.params).ok()?;
+    let mut x0 = cal.params.clone();
+    for &i in &base_idx {
+        x0[i] = 0.0;
+    }
+    let all = PoseProblem {
+        model,
+        pre: b,
+        joints: &train.joints,
+        measured: &train.measured,
+        sigma: None,
+        orientation: None,
+        tools: None,
+        compliance: None,
+    };
+    let qsc = joint_sin_cos(&train.joints);
+    let pts: Vec<Vector3<f64>> = {
+        let ev = all.evaluator(&x0);
+        (0..m).map(|i| ev.pose(i).t).collect()
+    };
+    let rows_of = |f: usize| -> Vec<usize> { (0..m).filter(|&i| fold_of[i] != f).collect() };
+    let regs: Vec<Pose> = (0..k)
+        .map(|f| {
+            let tr = rows_of(f);
+            let p: Vec<Vector3<f64>> = tr.iter().map(|&i| pts[i]).collect();
+            let q: Vec<Vector3<f64>> = tr.iter().map(|&i| train.measured[i]).collect();
+            kabsch(&p, &q)
+        })
+        .collect();
+    // A fold whose start has a NaN residual: calibrate_poses reports it.
+    if pts.iter().any(|p| p.iter().any(|v| !v.is_finite())) {
+        return None;
+    }
+    let systems = fold_normal_equations(&all, &x0, &free, &qsc, &fold_of, &regs);
+    let folds = systems
+        .into_par_iter()
+        .enumerate()
+        .map(|(f, system)| {
+            let tr = rows_of(f);
+            let te: Vec<usize> = (0..m).filter(|&i| fold_of[i] == f).collect();
+            let a = PoseSet::pick(&train.view(), &tr);
+            let reg = regs[f].compose(&b);
+            let problem = PoseProblem {
+                pre: reg,
+                joints: &a.joints,
+                measured: &a.measured,
+                ..all
+            };
+            let res: Vec<Vector3<f64>> = tr
+                .iter()
+                .map(|&i| train.measured[i] - regs[f].transform_point(&pts[i]))
+                .collect();
+            let start = StartSystem::from_parts(
+                x0.clone(),
+                free.clone(),
+                Some(tr.iter().map(|&i| qsc[i]).collect()),
+                (res, None),
+                system,
+            );
+            let reduced = levenberg_marquardt_shared(&problem, &start, &free, &fold_opts.lm);
+            let (reg, reduced) = if base_idx.iter().any(|i| !reduced.free.contains(i)) {
+                refine_registration(&problem, reg, reduced, &base_idx, &fold_opts.lm)
+            } else {
+                (reg, reduced)
+            };
+            let params = fold_into_base(model, &reg, &reduced.params)?;
+            let held = PoseProblem {
+                pre: Pose::identity(),
+                joints: &[],
+                measured: &[],
+                ..all
+            };
+            let joints: Vec<[f64; 6]> = te.iter().map(|&i| train.joints[i]).collect();
+            let measured: Vec<Vector3<f64>> = te.iter().map(|&i| train.measured[i]).collect();
+            let held = PoseProblem {
+                joints: &joints,
+                measured: &measured,
+                ..held
+            };
+            let (pos, _) = held.residuals(&params);
+            Ok((pos.iter().map(|r| r.norm()).collect(), None))
+        })
+        .collect();
+    Some(folds)
+}
+
 /// The held-out figures of `cal` (trained on `train`).
 fn validate(
     cal: &Calibration,
@@ -2098,16 +2234,20 @@ fn validate(
             warm.nominal = cal.params[..n].to_vec();
             // The folds are independent: in parallel on rayon's pool, joined in fold order.
             use rayon::prelude::*;
-            let folds: Vec<Result<_, CalibrationError>> = (0..k)
-                .into_par_iter()
-                .map(|f| {
-                    let (te, tr): (Vec<usize>, Vec<usize>) =
-                        (0..train.joints.len()).partition(|&i| group[i] % k == f);
-                    let (a, b) = (PoseSet::pick(&tv, &tr), PoseSet::pick(&tv, &te));
-                    let c = calibrate_poses(&warm, &a.view(), &fold_opts)?;
-                    row_errors(&c, &c.params, &b.view())
-                })
-                .collect();
+            let folds: Vec<Result<_, CalibrationError>> =
+                match shared_fold_fits(cal, train, &group, k, &fold_opts) {
+                    Some(folds) => folds,
+                    None => (0..k)
+                        .into_par_iter()
+                        .map(|f| {
+                            let (te, tr): (Vec<usize>, Vec<usize>) =
+                                (0..train.joints.len()).partition(|&i| group[i] % k == f);
+                            let (a, b) = (PoseSet::pick(&tv, &tr), PoseSet::pick(&tv, &te));
+                            let c = calibrate_poses(&warm, &a.view(), &fold_opts)?;
+                            row_errors(&c, &c.params, &b.view())
+                        })
+                        .collect(),
+                };
             let (mut pos, mut rot) = (Vec::new(), Vec::new());
             for fold in folds {
                 let (p, r) = fold?;
@@ -2159,6 +2299,72 @@ fn validate(
                 after: pos(&cal.params, &t.device),
                 after_unreduced: unreduced,
             }))
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The folds' shared first systems give the figures of the fold-by-fold path: the same
+    /// held-out distances to rounding, also with a far, rotated device and removed base
+    /// parameters (the re-registration of each fold).
+    #[test]
+    fn shared_fold_fits_match_the_fold_by_fold_path() {
+        let model = crate::robots::irb140();
+        let truth = crate::simulation::table35_truth(&model);
+        let mut sim = crate::simulation::Simulator::new(3);
+        let joints = sim.random_joints(&model, 120);
+        let device = Pose::from_xyz_zyx(Vector3::new(2500.0, -1200.0, 300.0), 2.0, 0.1, -0.2);
+        let noise = crate::simulation::Noise::default();
+        let measured = sim.measure(&model, &truth, &joints, &noise, &device);
+        let set = PoseSet {
+            joints,
+            measured,
+            ..Default::default()
+        };
+        for fix in [vec![], vec!["px_b".to_string(), "gamma_b".to_string()]] {
+            let opts = CalibrationOptions {
+                table_lm: false,
+                fix,
+                ..Default::default()
+            };
+            let cal = calibrate_poses(&model, &set.view(), &opts).unwrap();
+            let (group, _) = pose_groups(&set.joints);
+            let k = 5;
+            let fold_opts = CalibrationOptions {
+                identify_only: Some(cal.reduced.free.clone()),
+                table_lm: false,
+                far_row_mm: f64::INFINITY,
+                lm: LmOptions {
+                    std_dev: false,
+                    ..opts.lm
+                },
+                ..opts.clone()
+            };
+            let shared = shared_fold_fits(&cal, &set, &group, k, &fold_opts).unwrap();
+            let mut warm = cal.model.clone();
+            warm.nominal = cal.params[..warm.n_params()].to_vec();
+            let mut worst: f64 = 0.0;
+            for (f, fold) in shared.into_iter().enumerate() {
+                let (te, tr): (Vec<usize>, Vec<usize>) =
+                    (0..set.joints.len()).partition(|&i| group[i] % k == f);
+                let (a, b) = (
+                    PoseSet::pick(&set.view(), &tr),
+                    PoseSet::pick(&set.view(), &te),
+                );
+                let c = calibrate_poses(&warm, &a.view(), &fold_opts).unwrap();
+                let (expect, _) = row_errors(&c, &c.params, &b.view()).unwrap();
+                let (got, rot) = fold.unwrap();
+                assert!(rot.is_none());
+                assert_eq!(got.len(), expect.len());
+                for (g, e) in got.iter().zip(&expect) {
+                    worst = worst.max((g - e).abs());
+                }
+            }
+            // Held-out distances of about 0.1–0.4 mm, equal to rounding.
+            assert!(worst < 1e-9, "largest difference {worst:e} mm");
         }
     }
 }

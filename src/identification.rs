@@ -929,6 +929,28 @@ impl StartSystem {
         }
     }
 
+    /// A start assembled by the caller: the parameters, the columns, the joints' sines and
+    /// cosines, the residuals and the normal equations there (no triangular factor: a run
+    /// that needs one computes it). For runs whose first systems come from a pass shared
+    /// with other runs over other rows ([`fold_normal_equations`]).
+    pub(crate) fn from_parts(
+        params: Vec<f64>,
+        cols: Vec<usize>,
+        qsc: Option<Vec<JointSinCos>>,
+        res: Residuals,
+        (g, jtb): (DMatrix<f64>, DVector<f64>),
+    ) -> Self {
+        StartSystem {
+            params,
+            cols,
+            qsc,
+            res,
+            g,
+            jtb,
+            reduced: None,
+        }
+    }
+
     /// The first iteration's normal equations and (unscaled) triangular system of `free`, a
     /// subset of the columns (the latter when computed); `None` when it is not one.
     #[allow(clippy::type_complexity)]
@@ -960,6 +982,94 @@ impl StartSystem {
         qr.q_tr_mul(&mut rhs);
         Some((g, jtb, Some((qr.r(), rhs.rows(0, k).into_owned()))))
     }
+}
+
+/// The first normal equations of cross-validation folds from one pass over all the rows.
+///
+/// `problem` holds every row, unweighted positions of one reflector, its chain started at a
+/// common frame `B` (`pre`); fold `f` is the problem of the rows with `fold_of[i] != f` and
+/// the registration `regs[f]·B`. At `params`, each fold's Jacobian is the common one rotated
+/// by `regs[f]`: its `JᵀJ` (rotation-invariant) is the sum of the other folds' blocks, and its
+/// `Jᵀr = Σ J_Bᵀ·R_fᵀ·(m − regs[f]·p_B)` is accumulated for every fold in the same sweep. Each
+/// fold's block is swept on its own (in parallel on rayon's pool) and the sums are taken in
+/// fold order: the numbers do not depend on the thread count. Agrees with each fold's own
+/// [`PoseProblem::normal_equations`] to rounding.
+pub(crate) fn fold_normal_equations(
+    problem: &PoseProblem<'_>,
+    params: &[f64],
+    free: &[usize],
+    qsc: &[JointSinCos],
+    fold_of: &[usize],
+    regs: &[Pose],
+) -> Vec<(DMatrix<f64>, DVector<f64>)> {
+    use rayon::prelude::*;
+    const BLOCK: usize = 1024;
+    debug_assert!(
+        problem.sigma.is_none()
+            && problem.orientation.is_none()
+            && problem.tools.is_none()
+            && problem.compliance.is_none()
+    );
+    let k = regs.len();
+    let nf = free.len();
+    let nt = problem.n_total();
+    let rt: Vec<Matrix3<f64>> = regs.iter().map(|r| r.r.transpose()).collect();
+    let blocks: Vec<(DMatrix<f64>, Vec<DVector<f64>>)> = (0..k)
+        .into_par_iter()
+        .map(|f| {
+            let mut ev = problem.evaluator_with(params, Some(qsc));
+            let mut row = Vec::with_capacity(3 * nt);
+            let mut g = DMatrix::zeros(nf, nf);
+            let mut jtb = vec![DVector::zeros(nf); k];
+            let mut blk = DMatrix::zeros(nf, BLOCK);
+            let mut cols = 0;
+            let mut u = vec![Vector3::zeros(); k];
+            for i in (0..problem.joints.len()).filter(|&i| fold_of[i] == f) {
+                let pose = ev.row_jacobian(i, false, &mut row);
+                for (h, uh) in u.iter_mut().enumerate() {
+                    if h != f {
+                        *uh = rt[h] * (problem.measured[i] - regs[h].transform_point(&pose.t));
+                    }
+                }
+                for (c, &p) in free.iter().enumerate() {
+                    let (a, b, d) = (row[p], row[nt + p], row[2 * nt + p]);
+                    for (h, uh) in u.iter().enumerate() {
+                        if h != f {
+                            jtb[h][c] += a * uh[0] + b * uh[1] + d * uh[2];
+                        }
+                    }
+                }
+                for r in 0..3 {
+                    for (c, &p) in free.iter().enumerate() {
+                        blk[(c, cols)] = row[r * nt + p];
+                    }
+                    cols += 1;
+                    if cols == BLOCK {
+                        g.gemm(1.0, &blk, &blk.transpose(), 1.0);
+                        cols = 0;
+                    }
+                }
+            }
+            if cols > 0 {
+                let a = blk.columns(0, cols);
+                g.gemm(1.0, &a, &a.transpose(), 1.0);
+            }
+            (g, jtb)
+        })
+        .collect();
+    (0..k)
+        .map(|f| {
+            let mut g = DMatrix::zeros(nf, nf);
+            let mut jtb = DVector::zeros(nf);
+            for (h, (gh, jh)) in blocks.iter().enumerate() {
+                if h != f {
+                    g += gh;
+                    jtb += &jh[f];
+                }
+            }
+            (g, jtb)
+        })
+        .collect()
 }
 
 /// [`levenberg_marquardt_pose`] from the start of `shared` (its parameters), over `free` (a
