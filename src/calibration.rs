@@ -30,6 +30,7 @@ use crate::identifiability::{Analysis, AnalysisOptions};
 use crate::identification::{
     IterationStats, LmOptions, LmResult, OrientationData, PoseProblem, StartSystem, Termination,
     ToolAssignment, fold_normal_equations, levenberg_marquardt_pose, levenberg_marquardt_shared,
+    levenberg_marquardt_with_information,
 };
 use crate::kinematics::{Model, OpKind, Pose, joint_sin_cos, nearest_rotation};
 use crate::registration::kabsch;
@@ -1010,7 +1011,12 @@ pub fn calibrate_poses(
     // The table's runs start where the reduced one does, over subsets of `all`: one pass at
     // the start serves their first iterations.
     let shared = (opts.table_lm && n_steps > 1).then(|| StartSystem::new(&problem, &start, &all));
-    let runs: Vec<Option<LmResult>> = {
+    // The reduced run's passes also accumulate every column's normal equations: the
+    // information matrix at its result needs no pass of its own.
+    let info_cols: Vec<usize> = (0..nt).collect();
+    let with_info = opts.identify_only.is_none();
+    let mut final_normal = None;
+    let runs: Vec<Option<(LmResult, Option<nalgebra::DMatrix<f64>>)>> = {
         use rayon::prelude::*;
         (0..n_steps)
             .into_par_iter()
@@ -1028,8 +1034,15 @@ pub fn calibrate_poses(
                 // out the null directions (TABLE_NULL_REL_TOL) and they converge in a few
                 // iterations, with the stall test (TABLE_STALL) as a safety stop; the reduced
                 // model's run is the result and runs with the options as given.
-                if last {
-                    Some(levenberg_marquardt_pose(&problem, &start, &set, &opts.lm))
+                if last && with_info {
+                    Some(levenberg_marquardt_with_information(
+                        &problem, &start, &set, &opts.lm, &info_cols,
+                    ))
+                } else if last {
+                    Some((
+                        levenberg_marquardt_pose(&problem, &start, &set, &opts.lm),
+                        None,
+                    ))
                 } else if opts.table_lm {
                     let table_opts = LmOptions {
                         stall_window: TABLE_STALL.0,
@@ -1039,18 +1052,27 @@ pub fn calibrate_poses(
                         std_dev: false,
                         ..opts.lm
                     };
-                    Some(match &shared {
-                        Some(sh) => levenberg_marquardt_shared(&problem, sh, &set, &table_opts),
-                        None => levenberg_marquardt_pose(&problem, &start, &set, &table_opts),
-                    })
+                    Some((
+                        match &shared {
+                            Some(sh) => levenberg_marquardt_shared(&problem, sh, &set, &table_opts),
+                            None => levenberg_marquardt_pose(&problem, &start, &set, &table_opts),
+                        },
+                        None,
+                    ))
                 } else {
                     None
                 }
             })
             .collect()
     };
-    for (i, (step, lm)) in analysis.steps.iter().zip(runs).enumerate() {
+    for (i, (step, run)) in analysis.steps.iter().zip(runs).enumerate() {
         let last = i + 1 == n_steps;
+        let lm = run.map(|(lm, g)| {
+            if last {
+                final_normal = g;
+            }
+            lm
+        });
         table.push(TableRow {
             n_params: step.n_params,
             k: step.k,
@@ -1072,6 +1094,8 @@ pub fn calibrate_poses(
     // Base parameters the analysis removed are set by the registration: re-register the
     // calibrated chain (Kabsch) and refit, while that lowers the cost.
     let (registration, reduced) = if base_idx.iter().any(|b| !reduced.free.contains(b)) {
+        // (The run's normal equations are not at the refit's result.)
+        final_normal = None;
         refine_registration(&problem, registration, reduced, &base_idx, &opts.lm)
     } else {
         (registration, reduced)
@@ -1113,11 +1137,22 @@ pub fn calibrate_poses(
     let information = if refit {
         None
     } else {
-        crate::identification::pose_information_matrix(
-            &problem,
-            &reduced.params,
-            reduced.free.len(),
-        )
+        match final_normal {
+            Some(g) => crate::identification::information_from_normal(
+                &problem,
+                g,
+                &(
+                    reduced.residuals.clone(),
+                    reduced.orientation_residuals.clone(),
+                ),
+                reduced.free.len(),
+            ),
+            None => crate::identification::pose_information_matrix(
+                &problem,
+                &reduced.params,
+                reduced.free.len(),
+            ),
+        }
         .map(|info| marginalise_extras(&info, n))
     };
     Ok(Calibration {

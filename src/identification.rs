@@ -24,7 +24,7 @@ use nalgebra::{DMatrix, DVector, Matrix3, Vector3};
 use serde::Serialize;
 
 /// Position residuals (mm) and, with orientation data, orientation errors (rad), per row.
-type Residuals = (Vec<Vector3<f64>>, Option<Vec<Vector3<f64>>>);
+pub(crate) type Residuals = (Vec<Vector3<f64>>, Option<Vec<Vector3<f64>>>);
 
 /// Why the iteration stopped.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
@@ -883,7 +883,21 @@ pub fn levenberg_marquardt_pose(
     free: &[usize],
     opts: &LmOptions,
 ) -> LmResult {
-    levenberg_marquardt_from(problem, start, free, opts, None)
+    levenberg_marquardt_from(problem, start, free, opts, None, None).0
+}
+
+/// [`levenberg_marquardt_pose`] whose passes accumulate the normal equations of all the
+/// columns `all` (a superset of `free`; the steps use the free block): also returns `JᵀJ`
+/// over `all` at the final parameters when the last pass was made there, for
+/// [`information_from_normal`] without a pass of its own.
+pub(crate) fn levenberg_marquardt_with_information(
+    problem: &PoseProblem<'_>,
+    start: &[f64],
+    free: &[usize],
+    opts: &LmOptions,
+    all: &[usize],
+) -> (LmResult, Option<DMatrix<f64>>) {
+    levenberg_marquardt_from(problem, start, free, opts, None, Some(all))
 }
 
 /// What several Levenberg-Marquardt runs from the same start over subsets of the same columns
@@ -1080,8 +1094,17 @@ pub fn levenberg_marquardt_shared(
     free: &[usize],
     opts: &LmOptions,
 ) -> LmResult {
-    levenberg_marquardt_from(problem, &shared.params, free, opts, Some(shared))
+    levenberg_marquardt_from(problem, &shared.params, free, opts, Some(shared), None).0
 }
+
+/// The normal equations of a Levenberg-Marquardt pass: `JᵀJ`, `Jᵀb`, the triangular system
+/// when asked for, and `JᵀJ` over the information columns when they were accumulated.
+type PassSystem = (
+    DMatrix<f64>,
+    DVector<f64>,
+    Option<(DMatrix<f64>, DVector<f64>)>,
+    Option<DMatrix<f64>>,
+);
 
 fn levenberg_marquardt_from(
     problem: &PoseProblem<'_>,
@@ -1089,11 +1112,22 @@ fn levenberg_marquardt_from(
     free: &[usize],
     opts: &LmOptions,
     shared: Option<&StartSystem>,
-) -> LmResult {
+    info_cols: Option<&[usize]>,
+) -> (LmResult, Option<DMatrix<f64>>) {
     let mut params = start.to_vec();
-    let mut first = shared.and_then(|s| s.select(free));
+    let mut first: Option<PassSystem> = shared
+        .and_then(|s| s.select(free))
+        .map(|(g, jtb, red)| (g, jtb, red, None));
     let shared = shared.filter(|_| first.is_some());
     let nf = free.len();
+    // Positions of the free columns among the information columns.
+    let info: Option<(&[usize], Vec<usize>)> = info_cols.and_then(|all| {
+        let pos: Option<Vec<usize>> = free
+            .iter()
+            .map(|p| all.iter().position(|c| c == p))
+            .collect();
+        pos.map(|pos| (all, pos))
+    });
     // The QR path's reduced system comes from the same pass as the normal equations when the
     // previous iteration took that path (the choice rarely changes between iterations).
     // (With null directions to find, the start needs R.)
@@ -1111,19 +1145,30 @@ fn levenberg_marquardt_from(
         Some(s) => s.qsc.as_deref(),
         None => own_qsc.as_deref(),
     };
+    // One pass at `at`: over the information columns when there are some (and no triangular
+    // system is asked for), the free block taken from them.
+    let system = |at: &[f64], reduced: bool, res: Option<&mut Residuals>| -> PassSystem {
+        match &info {
+            Some((all, pos)) if !reduced => {
+                let (ga, ja, _) = problem.normal_equations_and_reduced(at, all, false, qsc, res);
+                let g = DMatrix::from_fn(nf, nf, |a, b| ga[(pos[a], pos[b])]);
+                let jtb = DVector::from_fn(nf, |a, _| ja[pos[a]]);
+                (g, jtb, None, Some(ga))
+            }
+            _ => {
+                let (g, jtb, red) =
+                    problem.normal_equations_and_reduced(at, free, reduced, qsc, res);
+                (g, jtb, red, None)
+            }
+        }
+    };
     // Without a shared start, the first pass gives the start's residuals and its normal
     // equations together.
     let mut res = match shared {
         Some(s) => s.res.clone(),
         None if nf > 0 => {
             let mut res = Residuals::default();
-            first = Some(problem.normal_equations_and_reduced(
-                &params,
-                free,
-                prev_qr,
-                qsc,
-                Some(&mut res),
-            ));
+            first = Some(system(&params, prev_qr, Some(&mut res)));
             res
         }
         None => problem.residuals_with(&params, qsc),
@@ -1140,26 +1185,30 @@ fn levenberg_marquardt_from(
     let mut iterations = 0;
     let mut termination = Termination::IterationLimit;
     if nf == 0 {
-        return finish(
-            problem,
-            params,
-            free,
-            0,
-            Termination::Converged,
-            history,
-            res,
-            opts.std_dev,
+        return (
+            finish(
+                problem,
+                params,
+                free,
+                0,
+                Termination::Converged,
+                history,
+                res,
+                opts.std_dev,
+                None,
+            ),
             None,
         );
     }
     // The normal equations at the current parameters, when no step was accepted after them
     // (the standard deviations need them at the end).
     let mut g_final: Option<DMatrix<f64>> = None;
+    let mut g_info_final: Option<DMatrix<f64>> = None;
     let mut projection: Option<NullProjection> = None;
     while iterations < opts.max_iterations {
-        let (g, jtb_raw, pre_reduced) = match first.take() {
+        let (g, jtb_raw, pre_reduced, g_info) = match first.take() {
             Some(system) => system,
-            None => problem.normal_equations_and_reduced(&params, free, prev_qr, qsc, None),
+            None => system(&params, prev_qr, None),
         };
         // Column scaling to unit norm: a change of variables Δ = S Δs that leaves the minimiser
         // of each damped subproblem unchanged when the damping is expressed in original units.
@@ -1284,8 +1333,7 @@ fn levenberg_marquardt_from(
             }
             let (trial_res, trial_system) = if std::mem::take(&mut speculate) {
                 let mut r = Residuals::default();
-                let system =
-                    problem.normal_equations_and_reduced(&trial, free, prev_qr, qsc, Some(&mut r));
+                let system = system(&trial, prev_qr, Some(&mut r));
                 (r, Some(system))
             } else {
                 (problem.residuals_with(&trial, qsc), None)
@@ -1324,10 +1372,13 @@ fn levenberg_marquardt_from(
             }
             mu *= opts.lambda;
         }
-        g_final = if accepted {
-            first.as_ref().map(|(g, _, _)| g.clone())
+        (g_final, g_info_final) = if accepted {
+            match &first {
+                Some((g, _, _, gi)) => (Some(g.clone()), gi.clone()),
+                None => (None, None),
+            }
         } else {
-            Some(g.clone())
+            (Some(g.clone()), g_info)
         };
         if !accepted && termination != Termination::Converged {
             termination = Termination::NoImprovement;
@@ -1348,7 +1399,7 @@ fn levenberg_marquardt_from(
         g_final,
     );
     out.null_directions = projection.map_or(0, |p| p.dropped);
-    out
+    (out, g_info_final)
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -1472,8 +1523,24 @@ pub fn pose_information_matrix(
         return None;
     }
     let all: Vec<usize> = (0..n).collect();
-    let (g, _) = problem.normal_equations(params, &all);
-    let cost = problem.cost(&problem.residuals(params));
+    let mut res = Residuals::default();
+    let (g, _, _) = problem.normal_equations_and_reduced(params, &all, false, None, Some(&mut res));
+    information_from_normal(problem, g, &res, n_free)
+}
+
+/// [`pose_information_matrix`] from `JᵀJ` over all the columns and the residuals at the same
+/// parameters ([`levenberg_marquardt_with_information`]).
+pub(crate) fn information_from_normal(
+    problem: &PoseProblem<'_>,
+    g: DMatrix<f64>,
+    residuals: &Residuals,
+    n_free: usize,
+) -> Option<DMatrix<f64>> {
+    let rows = problem.rows_per_pose() * problem.joints.len();
+    if rows <= n_free || g.nrows() != problem.n_total() {
+        return None;
+    }
+    let cost = problem.cost(residuals);
     // Noise-free (simulated) data: a floor of (1e-6 mm)² per row keeps the matrix finite.
     let s2 = (cost / (rows - n_free) as f64).max(1e-12);
     if !s2.is_finite() {

@@ -758,7 +758,7 @@ impl Model {
 }
 
 impl PreparedChain {
-    #[inline]
+    #[inline(always)]
     fn apply(pose: &mut Pose, op: &PreparedOp, q: &[f64], qsc: Option<&JointSinCos>) {
         match op.joint {
             Some(j) => match qsc {
@@ -873,7 +873,7 @@ pub fn joint_sin_cos(joints: &[[f64; 6]]) -> Vec<JointSinCos> {
 }
 
 /// [`rotate_columns`] with the sine and cosine given.
-#[inline]
+#[inline(always)]
 fn rotate_columns_sc(r: &mut Matrix3<f64>, a: usize, b: usize, (s, c): (f64, f64)) {
     for i in 0..3 {
         let ra = r[(i, a)];

@@ -61,9 +61,16 @@ def walk(x, y, path):
         other.append(f"{path}: {x!r} vs {y!r}")
 walk(a, b, "")
 diffs.sort(reverse=True)
+info = a.get("information_matrix", {}).get("matrix", [])
 def limit(path, x):
-    # Matrices and condition numbers: relative; angles (rad) 1e-9; the rest (mm) 1e-6.
-    if "information_matrix" in path or path.endswith("/k") or "singular" in path:
+    # The information matrix: relative to its diagonal, sqrt(I_ii I_jj) (entries far below
+    # it are rounding noise); condition numbers: relative; angles (rad) 1e-9; the rest (mm)
+    # 1e-6.
+    m = re.search(r"information_matrix/matrix\[(\d+)\]\[(\d+)\]", path)
+    if m:
+        i, j = int(m.group(1)), int(m.group(2))
+        return 1e-9 * (abs(info[i][i] * info[j][j])) ** 0.5
+    if path.endswith("/k") or "singular" in path:
         return 1e-6 * max(abs(x), 1e-300)
     if re.search(r"(theta|alpha|beta|gamma)|_rad|/r[xyz]", path):
         return 1e-9
@@ -71,6 +78,9 @@ def limit(path, x):
 bad = [d for d in diffs if d[0] > limit(d[1], d[2])]
 top = diffs[0] if diffs else (0.0, "-", 0, 0)
 print(f"{sys.argv[3]}: {len(diffs)} numbers, largest difference {top[0]:.3e} at {top[1]} ({top[2]!r} vs {top[3]!r})")
+rest = [d for d in diffs if "information_matrix" not in d[1]]
+if rest and rest is not diffs and rest[0] is not top:
+    print(f"    outside the information matrix: {rest[0][0]:.3e} at {rest[0][1]}")
 for d in diffs[1:4]:
     if d[0] > 0:
         print(f"    next: {d[0]:.3e} at {d[1]}")
