@@ -496,10 +496,15 @@ fn check_units(
     model: &Model,
     params: &[f64],
     joints: &[[f64; 6]],
+    qsc: &[crate::kinematics::JointSinCos],
     measured: &[Vector3<f64>],
 ) -> Result<(), CalibrationError> {
     let chain = model.prepare(params);
-    let nominal: Vec<Vector3<f64>> = joints.iter().map(|q| chain.fk(q).t).collect();
+    let nominal: Vec<Vector3<f64>> = joints
+        .iter()
+        .zip(qsc)
+        .map(|(q, sc)| chain.fk_from_table(&Pose::identity(), q, Some(sc)).t)
+        .collect();
     let (sn, sm) = (spread(&nominal), spread(measured));
     if sn > 10.0 && sm < 0.01 * sn {
         return Err(CalibrationError::Input(format!(
@@ -718,8 +723,10 @@ pub fn calibrate_poses(
             &outside[..outside.len().min(10)]
         ));
     }
+    // The joints' sines and cosines, once for the passes over the rows below.
+    let qsc = joint_sin_cos(data.joints);
     if opts.identify_only.is_none() {
-        check_units(&model, &model.nominal, data.joints, data.measured)?;
+        check_units(&model, &model.nominal, data.joints, &qsc, data.measured)?;
     }
 
     // Orientation weights.
@@ -786,6 +793,8 @@ pub fn calibrate_poses(
         start = p;
         reg
     } else {
+        // Without the sine/cosine table: the analysis below sees this registration, and which
+        // of two exactly redundant parameters it removes first is decided by rounding.
         let ev = problem.evaluator(&start);
         let pts: Vec<Vector3<f64>> = (0..m).map(|i| ev.pose(i).t).collect();
         kabsch(&pts, data.measured)
@@ -846,7 +855,7 @@ pub fn calibrate_poses(
         ..problem
     };
     let registered_nominal = fold_into_base(&model, &registration, &start)?;
-    let (res0, rot0) = problem.residuals(&start);
+    let (res0, rot0) = problem.residuals_with(&start, Some(&qsc));
     let d0: Vec<f64> = res0.iter().map(|r| r.norm()).collect();
     let before = ErrorStats::from_distances(&d0);
     // A far row pulls the registration towards itself: judge the rows against a registration
@@ -1036,7 +1045,12 @@ pub fn calibrate_poses(
                 // model's run is the result and runs with the options as given.
                 if last && with_info {
                     Some(levenberg_marquardt_with_information(
-                        &problem, &start, &set, &opts.lm, &info_cols,
+                        &problem,
+                        &start,
+                        &set,
+                        &opts.lm,
+                        &info_cols,
+                        Some(&qsc),
                     ))
                 } else if last {
                     Some((
@@ -1125,6 +1139,7 @@ pub fn calibrate_poses(
             &candidates,
             &fixed,
             &base_idx,
+            &qsc,
             analysis_w,
             &opts.analysis,
             &label,
@@ -1314,9 +1329,13 @@ pub fn find_outliers(pos: &[Vector3<f64>], rot: Option<&[Vector3<f64>]>, k: f64)
 
 /// Largest angle between the measured frame's orientations over the poses and their mean
 /// (nominal model), degrees.
-fn orientation_spread_deg(problem: &PoseProblem<'_>, params: &[f64]) -> f64 {
+fn orientation_spread_deg(
+    problem: &PoseProblem<'_>,
+    params: &[f64],
+    qsc: &[crate::kinematics::JointSinCos],
+) -> f64 {
     let m = problem.joints.len();
-    let ev = problem.evaluator(params);
+    let ev = problem.evaluator_with(params, Some(qsc));
     let rots: Vec<Matrix3<f64>> = (0..m).map(|i| ev.pose(i).r).collect();
     let mean = nearest_rotation(&rots.iter().sum::<Matrix3<f64>>());
     rots.iter()
@@ -1337,6 +1356,7 @@ fn explain(
     candidates: &[usize],
     fixed: &[usize],
     base: &[usize; 6],
+    qsc: &[crate::kinematics::JointSinCos],
     rot_weight: f64,
     opts: &AnalysisOptions,
     label: &dyn Fn(usize) -> String,
@@ -1344,7 +1364,7 @@ fn explain(
     let model = problem.model;
     let mut notes = Vec::new();
     let m = problem.joints.len();
-    let spread = orientation_spread_deg(problem, start);
+    let spread = orientation_spread_deg(problem, start, qsc);
     let mut small_joints = Vec::new();
     for j in 0..6 {
         let (lo, hi) = problem
@@ -2150,7 +2170,7 @@ fn shared_fold_fits(
     };
     let qsc = joint_sin_cos(&train.joints);
     let pts: Vec<Vector3<f64>> = {
-        let ev = all.evaluator(&x0);
+        let ev = all.evaluator_with(&x0, Some(&qsc));
         (0..m).map(|i| ev.pose(i).t).collect()
     };
     let rows_of = |f: usize| -> Vec<usize> { (0..m).filter(|&i| fold_of[i] != f).collect() };
@@ -2212,7 +2232,8 @@ fn shared_fold_fits(
                 measured: &measured,
                 ..held
             };
-            let (pos, _) = held.residuals(&params);
+            let held_qsc: Vec<_> = te.iter().map(|&i| qsc[i]).collect();
+            let (pos, _) = held.residuals_with(&params, Some(&held_qsc));
             Ok((pos.iter().map(|r| r.norm()).collect(), None))
         })
         .collect();

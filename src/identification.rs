@@ -329,9 +329,9 @@ impl PoseProblem<'_> {
         self.evaluator_with(params, None)
     }
 
-    /// [`PoseProblem::evaluator`] with the joints' sines and cosines given
+    /// [`PoseProblem::evaluator`] with the joints' sines and cosines given, one per row
     /// ([`joint_sin_cos`] of `joints`): the passes then need no `sin_cos` at all.
-    fn evaluator_with<'s>(
+    pub(crate) fn evaluator_with<'s>(
         &'s self,
         params: &[f64],
         qsc: Option<&'s [JointSinCos]>,
@@ -370,8 +370,10 @@ impl PoseProblem<'_> {
         self.residuals_with(params, None)
     }
 
+    /// [`PoseProblem::residuals`] with the joints' sines and cosines given (as
+    /// [`PoseProblem::evaluator_with`]).
     #[allow(clippy::type_complexity)]
-    fn residuals_with(
+    pub(crate) fn residuals_with(
         &self,
         params: &[f64],
         qsc: Option<&[JointSinCos]>,
@@ -883,21 +885,24 @@ pub fn levenberg_marquardt_pose(
     free: &[usize],
     opts: &LmOptions,
 ) -> LmResult {
-    levenberg_marquardt_from(problem, start, free, opts, None, None).0
+    levenberg_marquardt_from(problem, start, free, opts, None, None, None).0
 }
 
 /// [`levenberg_marquardt_pose`] whose passes accumulate the normal equations of all the
 /// columns `all` (a superset of `free`; the steps use the free block): also returns `JᵀJ`
 /// over `all` at the final parameters when the last pass was made there, for
 /// [`information_from_normal`] without a pass of its own.
+///
+/// `qsc`: the rows' joints' sines and cosines ([`joint_sin_cos`]) when the caller has them.
 pub(crate) fn levenberg_marquardt_with_information(
     problem: &PoseProblem<'_>,
     start: &[f64],
     free: &[usize],
     opts: &LmOptions,
     all: &[usize],
+    qsc: Option<&[JointSinCos]>,
 ) -> (LmResult, Option<DMatrix<f64>>) {
-    levenberg_marquardt_from(problem, start, free, opts, None, Some(all))
+    levenberg_marquardt_from(problem, start, free, opts, None, Some(all), qsc)
 }
 
 /// What several Levenberg-Marquardt runs from the same start over subsets of the same columns
@@ -1094,7 +1099,16 @@ pub fn levenberg_marquardt_shared(
     free: &[usize],
     opts: &LmOptions,
 ) -> LmResult {
-    levenberg_marquardt_from(problem, &shared.params, free, opts, Some(shared), None).0
+    levenberg_marquardt_from(
+        problem,
+        &shared.params,
+        free,
+        opts,
+        Some(shared),
+        None,
+        None,
+    )
+    .0
 }
 
 /// The normal equations of a Levenberg-Marquardt pass: `JᵀJ`, `Jᵀb`, the triangular system
@@ -1113,6 +1127,7 @@ fn levenberg_marquardt_from(
     opts: &LmOptions,
     shared: Option<&StartSystem>,
     info_cols: Option<&[usize]>,
+    given_qsc: Option<&[JointSinCos]>,
 ) -> (LmResult, Option<DMatrix<f64>>) {
     let mut params = start.to_vec();
     let mut first: Option<PassSystem> = shared
@@ -1134,16 +1149,18 @@ fn levenberg_marquardt_from(
     let mut prev_qr = opts.null_rel_tol > 0.0;
     // The joints' sines and cosines, once for all passes of this run (when they do not depend
     // on the parameters).
-    let own_qsc = match shared {
-        Some(_) => None,
-        None => problem
+    let given_qsc =
+        given_qsc.filter(|q| q.len() == problem.joints.len() && problem.compliance.is_none());
+    let own_qsc = match (shared, given_qsc) {
+        (Some(_), _) | (_, Some(_)) => None,
+        (None, None) => problem
             .compliance
             .is_none()
             .then(|| joint_sin_cos(problem.joints)),
     };
     let qsc = match shared {
         Some(s) => s.qsc.as_deref(),
-        None => own_qsc.as_deref(),
+        None => given_qsc.or(own_qsc.as_deref()),
     };
     // One pass at `at`: over the information columns when there are some (and no triangular
     // system is asked for), the free block taken from them.
