@@ -592,9 +592,22 @@ impl PoseProblem<'_> {
         free: &[usize],
         qsc: Option<&[JointSinCos]>,
         mut res: Option<&mut Residuals>,
+        f: impl FnMut(&[f64], f64),
+    ) {
+        self.for_each_row_in(params, free, qsc, 0..self.joints.len(), res.take(), f)
+    }
+
+    /// [`PoseProblem::for_each_row`] over the poses `rows`.
+    fn for_each_row_in(
+        &self,
+        params: &[f64],
+        free: &[usize],
+        qsc: Option<&[JointSinCos]>,
+        rows: std::ops::Range<usize>,
+        mut res: Option<&mut Residuals>,
         mut f: impl FnMut(&[f64], f64),
     ) {
-        let m = self.joints.len();
+        let m = rows.len();
         let nt = self.n_total();
         let orient = self.orientation.is_some();
         let mut ev = self.evaluator_with(params, qsc);
@@ -605,7 +618,7 @@ impl PoseProblem<'_> {
             res.0.reserve(m);
             res.1 = self.orientation.map(|_| Vec::with_capacity(m));
         }
-        for i in 0..m {
+        for i in rows {
             let pose = ev.row_jacobian(i, orient, &mut row);
             let w = self.weight(i);
             let r = self.measured[i] - pose.t;
@@ -657,6 +670,70 @@ impl PoseProblem<'_> {
         DVector<f64>,
         Option<(DMatrix<f64>, DVector<f64>)>,
     ) {
+        // Without the triangular system, the poses are taken in chunks that do not depend on
+        // the thread count, in parallel on rayon's pool, and the chunks' sums added in order.
+        let m = self.joints.len();
+        let chunk = m.div_ceil(8).max(1024);
+        if !reduced && m > chunk {
+            use rayon::prelude::*;
+            let want_res = res.is_some();
+            let parts: Vec<(DMatrix<f64>, DVector<f64>, Option<Residuals>)> = (0..m)
+                .step_by(chunk)
+                .collect::<Vec<_>>()
+                .into_par_iter()
+                .map(|s| {
+                    let mut r = want_res.then(Residuals::default);
+                    let (g, jtb, _) = self.normal_rows(
+                        params,
+                        free,
+                        false,
+                        qsc,
+                        s..(s + chunk).min(m),
+                        r.as_mut(),
+                    );
+                    (g, jtb, r)
+                })
+                .collect();
+            let nf = free.len();
+            let mut g = DMatrix::zeros(nf, nf);
+            let mut jtb = DVector::zeros(nf);
+            if let Some(res) = res {
+                res.0.clear();
+                res.0.reserve(m);
+                res.1 = self.orientation.map(|_| Vec::with_capacity(m));
+                for (_, _, r) in &parts {
+                    if let Some((p, o)) = r {
+                        res.0.extend_from_slice(p);
+                        if let (Some(all), Some(o)) = (res.1.as_mut(), o) {
+                            all.extend_from_slice(o);
+                        }
+                    }
+                }
+            }
+            for (pg, pj, _) in &parts {
+                g += pg;
+                jtb += pj;
+            }
+            return (g, jtb, None);
+        }
+        self.normal_rows(params, free, reduced, qsc, 0..m, res)
+    }
+
+    /// [`PoseProblem::normal_equations_and_reduced`] of the poses `rows`, in one sweep.
+    #[allow(clippy::type_complexity)]
+    fn normal_rows(
+        &self,
+        params: &[f64],
+        free: &[usize],
+        reduced: bool,
+        qsc: Option<&[JointSinCos]>,
+        rows: std::ops::Range<usize>,
+        res: Option<&mut Residuals>,
+    ) -> (
+        DMatrix<f64>,
+        DVector<f64>,
+        Option<(DMatrix<f64>, DVector<f64>)>,
+    ) {
         const BLOCK: usize = 1024;
         let mut red = reduced.then(|| BlockReducer::new(free.len()));
         let nf = free.len();
@@ -678,7 +755,7 @@ impl PoseProblem<'_> {
             g.gemm(1.0, &a, &a.transpose(), 1.0);
             jtb.gemv(1.0, &a, &bb.rows(0, k), 1.0);
         };
-        self.for_each_row(params, free, qsc, res, |row, b| {
+        self.for_each_row_in(params, free, qsc, rows, res, |row, b| {
             if let Some(red) = red.as_mut() {
                 red.push(row, b);
             }
