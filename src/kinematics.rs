@@ -837,20 +837,35 @@ impl PreparedChain {
         scratch: &mut JacobianScratch,
     ) -> Pose {
         let n = stride;
+        let rows = if orientation { 6 } else { 3 };
+        assert!(out.len() >= rows * n);
+        // A translation's column is its axis, known on the way: added at once. A rotation's
+        // needs the end point: its frame is kept for afterwards. (The same numbers, added in
+        // the same order per parameter, as [`add_columns`] over every op.)
         let frames = &mut scratch.frames;
         frames.clear();
         let mut tcp = *start;
         for op in &self.ops {
             let axis = op.kind.axis() as usize;
-            frames.push(OpFrame {
-                axis_world: tcp.r.column(axis).into_owned(),
-                origin: tcp.t,
-                rotation: op.kind.is_rotation(),
-            });
+            if op.kind.is_rotation() {
+                frames.push(OpFrame {
+                    axis_world: Vector3::new(tcp.r[(0, axis)], tcp.r[(1, axis)], tcp.r[(2, axis)]),
+                    origin: tcp.t,
+                    rotation: true,
+                });
+            } else {
+                let c = op.param;
+                out[c] += tcp.r[(0, axis)];
+                out[n + c] += tcp.r[(1, axis)];
+                out[2 * n + c] += tcp.r[(2, axis)];
+            }
             Self::apply(&mut tcp, op, q, qsc);
         }
         add_columns(
-            self.ops.iter().map(|op| op.param),
+            self.ops
+                .iter()
+                .filter(|op| op.kind.is_rotation())
+                .map(|op| op.param),
             frames,
             &tcp,
             orientation,
