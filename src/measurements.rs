@@ -274,11 +274,37 @@ pub fn parse(text: &str, file: &str) -> Result<Measurements, MeasurementError> {
 }
 
 fn split_row(row: &str, d: Delimiter) -> Vec<&str> {
-    match d {
-        Delimiter::Comma => row.split(',').map(str::trim).collect(),
-        Delimiter::Semicolon => row.split(';').map(str::trim).collect(),
-        Delimiter::Tab => row.split('\t').map(str::trim).collect(),
-        Delimiter::Whitespace => row.split_whitespace().collect(),
+    let sep = match d {
+        Delimiter::Comma => b',',
+        Delimiter::Semicolon => b';',
+        Delimiter::Tab => b'\t',
+        Delimiter::Whitespace => return row.split_whitespace().collect(),
+    };
+    if !row.is_ascii() {
+        return row.split(sep as char).map(str::trim).collect();
+    }
+    // ASCII rows (the usual export) by bytes: `str::trim` removes exactly these there.
+    let ws = |b: u8| matches!(b, b' ' | b'\t' | b'\n' | b'\x0B' | b'\x0C' | b'\r');
+    let bytes = row.as_bytes();
+    let mut cells = Vec::with_capacity(16);
+    let mut start = 0;
+    loop {
+        let end = bytes[start..]
+            .iter()
+            .position(|&b| b == sep)
+            .map_or(bytes.len(), |p| start + p);
+        let (mut a, mut b) = (start, end);
+        while a < b && ws(bytes[a]) {
+            a += 1;
+        }
+        while b > a && ws(bytes[b - 1]) {
+            b -= 1;
+        }
+        cells.push(&row[a..b]);
+        if end == bytes.len() {
+            return cells;
+        }
+        start = end + 1;
     }
 }
 
@@ -976,6 +1002,28 @@ mod tests {
         )
         .unwrap();
         assert_eq!(m.joints_rad.len(), 1);
+    }
+
+    #[test]
+    fn ascii_rows_split_as_str_split_and_trim() {
+        for row in [
+            "",
+            ",",
+            " 1 , 2\t,\x0b3\x0c ,, \r",
+            "a;b ; c",
+            "\t x \t",
+            "1,2,3",
+            " é , 2",
+        ] {
+            for (d, c) in [
+                (Delimiter::Comma, ','),
+                (Delimiter::Semicolon, ';'),
+                (Delimiter::Tab, '\t'),
+            ] {
+                let expect: Vec<&str> = row.split(c).map(str::trim).collect();
+                assert_eq!(split_row(row, d), expect, "{row:?} split at {c:?}");
+            }
+        }
     }
 
     #[test]
