@@ -25,6 +25,7 @@
 //! not depend on that choice.
 
 pub mod program;
+pub mod tree;
 pub mod uncertainty;
 
 use crate::calibration::{CalibrationError, base_params, base_pose};

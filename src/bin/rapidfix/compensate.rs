@@ -7,8 +7,9 @@ use clap::{Args, ValueEnum};
 use rapidfix::compensation::program::{
     ProgramOptions, ProgramReport, Status, Summary, compensate_program,
 };
-use rapidfix::compensation::uncertainty::{Prior, Uncertainty};
-use rapidfix::compensation::{CompensationOptions, Compensator, ProgramFrame};
+use rapidfix::compensation::tree::{self, Notice, Settings, TreeError};
+use rapidfix::compensation::uncertainty::Prior;
+use rapidfix::compensation::{CompensationOptions, ProgramFrame};
 use rapidfix::output_guard::{Kind as OutputKind, OutputGuard};
 use rapidfix::{fsutil, model_file, rapid};
 use serde_json::{Value, json};
@@ -161,33 +162,51 @@ fn default_output(input: &Path) -> PathBuf {
     input.with_file_name(name)
 }
 
-/// What a controller backup says against compensating task `task` with a calibration of
-/// `robot` (refusals as errors, notes printed): the robot's base frame and whether it moves.
-/// With `absolute_accuracy` false the backup's Absolute Accuracy verdict is taken as given
-/// (a tree asks it once, not once per task).
-pub(crate) fn backup_verdict(
-    a: &CompensateArgs,
-    b: &rapidfix::backup::Backup,
-    task: &rapidfix::backup::Task,
-    robot: &str,
-    absolute_accuracy: bool,
-) -> Result<rapidfix::backup::TaskPlacement> {
-    let placement = if absolute_accuracy {
-        rapidfix::backup::check_calibration_fits(
-            b,
-            task,
-            robot,
-            a.placement.ignore_absolute_accuracy,
-            a.placement.force_robot,
-        )
-    } else {
-        rapidfix::backup::task_placement(b, task, robot, a.placement.force_robot)
+/// The settings of the flags for `rapidfix::compensation::tree`.
+pub(crate) fn settings(a: &CompensateArgs) -> Settings {
+    Settings {
+        frame: match a.frame {
+            FrameArg::Base => ProgramFrame::Base,
+            FrameArg::World => ProgramFrame::World,
+        },
+        options: CompensationOptions {
+            tol_mm: a.tol_mm,
+            tol_rad: a.tol_rad,
+            max_iterations: a.max_iterations,
+        },
+        prior: Prior {
+            length_mm: a.prior_length_mm,
+            angle_rad: a.prior_angle_rad,
+        },
+        program: ProgramOptions {
+            default_tool: a.tool.clone(),
+            default_wobj: a.wobj.clone(),
+            uncertainty_warn_mm: a.uncertainty_warn_mm,
+            external_axes: a.placement.external_axes(),
+            payload: a.payload,
+            ..Default::default()
+        },
+        base_frame: a.placement.base_frame,
+        ignore_absolute_accuracy: a.placement.ignore_absolute_accuracy,
+        force_robot: a.placement.force_robot,
+        mark: !a.no_mark,
     }
-    .map_err(anyhow::Error::msg)?;
-    for n in &placement.notes {
-        eprintln!("rapidfix: note: {n}");
+}
+
+/// Prints a note or warning of a compensation run on stderr.
+pub(crate) fn print_notice(n: Notice) {
+    match n {
+        Notice::Note(n) => eprintln!("rapidfix: note: {n}"),
+        Notice::Warning(w) => eprintln!("rapidfix: warning: {w}"),
     }
-    Ok(placement)
+}
+
+/// A compensation error for the command: a usage error exits 2.
+pub(crate) fn tree_error(e: TreeError) -> anyhow::Error {
+    match e {
+        TreeError::Usage(m) => anyhow::Error::new(crate::common::UsageError(m)),
+        e => anyhow::Error::new(e),
+    }
 }
 
 /// The calibration files of `--calibration` (./calibration.json when none is given).
@@ -207,104 +226,6 @@ pub(crate) fn calibration_specs(
         task: None,
         path: p,
     }])
-}
-
-/// The compensator and the uncertainty propagation of a calibration, with the flags' settings.
-pub(crate) fn compensator(
-    a: &CompensateArgs,
-    calibration: &model_file::CalibrationFile,
-    cal_path: &Path,
-) -> Result<(Compensator, Option<Uncertainty>)> {
-    let file = cal_path.display();
-    let model = &calibration.model;
-    let frame = match a.frame {
-        FrameArg::Base => ProgramFrame::Base,
-        FrameArg::World => ProgramFrame::World,
-    };
-    let comp = Compensator::new(
-        model,
-        &calibration.parameters,
-        frame,
-        CompensationOptions {
-            tol_mm: a.tol_mm,
-            tol_rad: a.tol_rad,
-            max_iterations: a.max_iterations,
-        },
-    )
-    .with_context(|| format!("{file}: the calibrated model cannot be used for compensation"))?;
-    // Joint compliance: the real robot deflects under each tool's payload.
-    let comp = match &calibration.compliance {
-        Some(c) => comp.with_compliance(c.clone()),
-        None => {
-            if a.payload.is_some() {
-                eprintln!(
-                    "rapidfix: warning: --payload has no effect: {file} has no joint compliance (calibrate with --compliance j2,j3)"
-                );
-            }
-            comp
-        }
-    };
-    let info = Some(calibration.information.clone());
-    let prior = Prior {
-        length_mm: a.prior_length_mm,
-        angle_rad: a.prior_angle_rad,
-    };
-    let uncertainty = match &info {
-        None => None,
-        Some(m) => Some(Uncertainty::from_information(model, m, &prior).with_context(|| {
-            format!(
-                "{file}: key 'information_matrix.matrix': not positive semi-definite (with the prior it has no covariance); re-run `rapidfix calibrate`, or check the file"
-            )
-        })?),
-    };
-    Ok((comp, uncertainty))
-}
-
-/// The per-target settings of the flags; `placement` is what a backup says about the task's
-/// robot (its base frame is used when `--base-frame` is not given).
-pub(crate) fn program_options(
-    a: &CompensateArgs,
-    placement: &rapidfix::backup::TaskPlacement,
-) -> ProgramOptions {
-    ProgramOptions {
-        default_tool: a.tool.clone(),
-        default_wobj: a.wobj.clone(),
-        uncertainty_warn_mm: a.uncertainty_warn_mm,
-        external_axes: a.placement.external_axes(),
-        base_frame: a
-            .placement
-            .base_frame
-            .or(placement.base_frame)
-            .unwrap_or_else(rapidfix::kinematics::Pose::identity),
-        payload: a.payload,
-        moving_base: placement.moving_base.clone(),
-        ..Default::default()
-    }
-}
-
-/// The rewritten module with the mark line when it changed (see `rapid::mark`), unless
-/// `--no-mark`.
-pub(crate) fn marked(
-    a: &CompensateArgs,
-    cal_path: &Path,
-    path: &Path,
-    program: &rapid::Program,
-    report: &ProgramReport,
-) -> Result<Vec<u8>> {
-    let mut bytes = program.rewrite(&report.edits)?;
-    if !a.no_mark && bytes != program.source() {
-        let cal_bytes = std::fs::read(cal_path)
-            .with_context(|| format!("cannot read {}", cal_path.display()))?;
-        let name = path
-            .file_name()
-            .map(|n| n.to_string_lossy().into_owned())
-            .unwrap_or_default();
-        let mark = rapid::mark::Mark::new(&cal_bytes, &name, program.source());
-        if let Some(m) = rapid::mark::insert(&bytes, &mark) {
-            bytes = m;
-        }
-    }
-    Ok(bytes)
 }
 
 /// Runs `rapidfix compensate`; returns the process exit code (0, or 3 when targets failed).
@@ -352,15 +273,21 @@ pub fn run(a: &CompensateArgs) -> Result<u8> {
         },
     };
     let cal_path = spec.path.clone();
+    let settings = settings(a);
     let calibration = model_file::CalibrationFile::load(&cal_path)?;
     let model = calibration.model.clone();
+    let verdict = |b, t| {
+        settings
+            .placement(b, t, &model.name, true, &mut print_notice)
+            .map_err(tree_error)
+    };
     let placement = match (&backup, task) {
-        (Some(b), Some(t)) => backup_verdict(a, b, t, &model.name, true)?,
+        (Some(b), Some(t)) => verdict(b, t)?,
         (Some(b), None) => {
             // A HOME module, or one outside the task folders: the one robot's task.
             let robot_tasks = b.robot_tasks();
             match robot_tasks.as_slice() {
-                [t] => backup_verdict(a, b, t, &model.name, true)?,
+                [t] => verdict(b, t)?,
                 _ => bail!(
                     "{}: lies in backup {} but in none of its tasks, and the backup has {} robot tasks: which robot runs it is not known; compensate it outside the backup with --base-frame as needed",
                     a.program.display(),
@@ -428,8 +355,10 @@ pub fn run(a: &CompensateArgs) -> Result<u8> {
     rapid::task::link(&mut modules);
     let program = modules.remove(0);
     let context = modules;
-    let (comp, uncertainty) = compensator(a, &calibration, &cal_path)?;
-    let opts = program_options(a, &placement);
+    let (comp, uncertainty) = settings
+        .compensator(&calibration, &cal_path, &mut print_notice)
+        .map_err(tree_error)?;
+    let opts = settings.program_options(&placement);
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(a.jobs.unwrap_or(0))
         .build()
@@ -442,7 +371,16 @@ pub fn run(a: &CompensateArgs) -> Result<u8> {
     let mut written = None;
     let mut new_output = false;
     if !a.dry_run && (!failed || a.allow_partial) {
-        let bytes = marked(a, &cal_path, &a.program, &program, &report)?;
+        let cal_bytes = match settings.mark {
+            true => Some(
+                std::fs::read(&cal_path)
+                    .with_context(|| format!("cannot read {}", cal_path.display()))?,
+            ),
+            false => None,
+        };
+        let name = tree::file_name_of(&a.program);
+        let mark = cal_bytes.as_deref().map(|c| (c, name.as_str()));
+        let bytes = tree::written_module(&program, &report, mark)?;
         if a.in_place {
             // The .bak and the module, both or neither.
             fsutil::write_all_atomic(&[(&bak, program.source()), (&output, &bytes)]).with_context(

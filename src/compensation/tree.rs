@@ -1,0 +1,820 @@
+//! Compensating a whole program: every task of a task folder or a controller backup, each with
+//! its calibration, written back as a whole tree (`rapidfix compensate FOLDER --out-dir DIR` or
+//! `--in-place`).
+//!
+//! The steps, in [`compensate_tree`]:
+//! 1. the tasks of the folder ([`crate::backup::tasks_of_paths`]) and, per task, its
+//!    calibration ([`crate::backup::calibration_for`]); a task without one is left alone;
+//! 2. per backup, what it says against the calibration's robot (Absolute Accuracy, the robot
+//!    type, the base frame: [`Settings::placement`]);
+//! 3. per task, its modules read and linked ([`crate::rapid::task::link`]), each module
+//!    compensated with the others as context ([`compensate_program`]) and rewritten
+//!    ([`written_module`]);
+//! 4. the tree written as one: with `--out-dir` staged beside DIR and renamed at the end
+//!    ([`Staging`]); `--in-place` replaces every changed module, each original kept as `.bak`
+//!    ([`write_in_place`]). A failure leaves DIR absent (or as it was) and the inputs untouched.
+//!
+//! Nothing is printed here: notes and warnings go to the caller's `notice`, the results come
+//! back in a [`TreeRun`].
+
+use std::collections::{HashMap, HashSet};
+use std::path::{Path, PathBuf};
+
+use super::program::{ProgramOptions, ProgramReport, Status, Summary, compensate_program};
+use super::uncertainty::{Prior, Uncertainty};
+use super::{CompensationOptions, Compensator, ProgramFrame};
+use crate::backup::{self, BackupError, CalibrationSpec, TaskPlacement};
+use crate::kinematics::Pose;
+use crate::model_file::{CalibrationFile, ModelFileError};
+use crate::rapid::{self, RapidError};
+
+/// Why a compensation run stopped (nothing was written).
+#[derive(Debug, thiserror::Error)]
+pub enum TreeError {
+    /// A bad flag value or combination: the command exits 2.
+    #[error("{0}")]
+    Usage(String),
+    /// Refused: what in the inputs (the program, the backup, a calibration, the output
+    /// folder) stands against the run, and what to do.
+    #[error("{0}")]
+    Refused(String),
+    /// A module that cannot be read or parsed.
+    #[error(transparent)]
+    Rapid(#[from] RapidError),
+    /// A backup whose configuration cannot be read.
+    #[error(transparent)]
+    Backup(#[from] BackupError),
+    /// A calibration file that cannot be read.
+    #[error(transparent)]
+    Calibration(#[from] ModelFileError),
+    /// `what` failed because of `source` (a file that cannot be read or written, a calibration
+    /// that cannot be used).
+    #[error("{what}")]
+    Failed {
+        /// What failed, naming the file.
+        what: String,
+        /// Why.
+        #[source]
+        source: Box<dyn std::error::Error + Send + Sync>,
+    },
+}
+
+impl TreeError {
+    fn failed(what: String, source: impl Into<Box<dyn std::error::Error + Send + Sync>>) -> Self {
+        TreeError::Failed {
+            what,
+            source: source.into(),
+        }
+    }
+}
+
+/// Something to tell the user while a run goes on.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Notice {
+    /// An override taken, or what could not be checked.
+    Note(String),
+    /// A setting that has no effect.
+    Warning(String),
+}
+
+/// What the user's flags say about compensating: the compensator, the per-target settings and
+/// the overrides of what a backup says.
+#[derive(Debug, Clone)]
+pub struct Settings {
+    /// Frame of the program's coordinates.
+    pub frame: ProgramFrame,
+    /// Tolerances and iteration cap of Pose Redefinition.
+    pub options: CompensationOptions,
+    /// Prior 1σ of the parameters without data, for the uncertainty propagation.
+    pub prior: Prior,
+    /// The per-target settings; its `base_frame` and `moving_base` are set per task by
+    /// [`Settings::program_options`].
+    pub program: ProgramOptions,
+    /// World → robot base given by the user (`--base-frame`); `None`: the backup's, else
+    /// identity.
+    pub base_frame: Option<Pose>,
+    /// Compensate although the backup's controller runs ABB's Absolute Accuracy.
+    pub ignore_absolute_accuracy: bool,
+    /// Compensate although the backup names another robot than the calibration's.
+    pub force_robot: bool,
+    /// Insert the compensation mark ([`rapid::mark`]) into every changed module.
+    pub mark: bool,
+}
+
+impl Default for Settings {
+    fn default() -> Self {
+        Settings {
+            frame: ProgramFrame::Base,
+            options: CompensationOptions::default(),
+            prior: Prior::default(),
+            program: ProgramOptions::default(),
+            base_frame: None,
+            ignore_absolute_accuracy: false,
+            force_robot: false,
+            mark: true,
+        }
+    }
+}
+
+/// A calibration ready to compensate with.
+pub struct Loaded {
+    /// The calibration's robot (a preset name, or the model file's `robot`).
+    pub robot: String,
+    /// Its compensator, with the settings' tolerances.
+    pub comp: Compensator,
+    /// The propagation of its uncertainty to the TCP, when the file has an information matrix.
+    pub uncertainty: Option<Uncertainty>,
+    /// The file's bytes (their hash goes into the compensation mark).
+    pub file_bytes: Vec<u8>,
+}
+
+impl Settings {
+    /// Reads the calibration at `path` and makes its compensator; a setting that has no
+    /// effect with it is a [`Notice::Warning`].
+    pub fn load(&self, path: &Path, notice: &mut dyn FnMut(Notice)) -> Result<Loaded, TreeError> {
+        let calibration = CalibrationFile::load(path)?;
+        let file_bytes = std::fs::read(path)
+            .map_err(|e| TreeError::failed(format!("cannot read {}", path.display()), e))?;
+        let (comp, uncertainty) = self.compensator(&calibration, path, notice)?;
+        Ok(Loaded {
+            robot: calibration.model.name.clone(),
+            comp,
+            uncertainty,
+            file_bytes,
+        })
+    }
+
+    /// The compensator and the uncertainty propagation of `calibration` (read from `path`,
+    /// which names it in messages).
+    pub fn compensator(
+        &self,
+        calibration: &CalibrationFile,
+        path: &Path,
+        notice: &mut dyn FnMut(Notice),
+    ) -> Result<(Compensator, Option<Uncertainty>), TreeError> {
+        let file = path.display();
+        let model = &calibration.model;
+        let comp = Compensator::new(model, &calibration.parameters, self.frame, self.options)
+            .map_err(|e| {
+                TreeError::failed(
+                    format!("{file}: the calibrated model cannot be used for compensation"),
+                    e,
+                )
+            })?;
+        // Joint compliance: the real robot deflects under each tool's payload.
+        let comp = match &calibration.compliance {
+            Some(c) => comp.with_compliance(c.clone()),
+            None => {
+                if self.program.payload.is_some() {
+                    notice(Notice::Warning(format!(
+                        "--payload has no effect: {file} has no joint compliance (calibrate with --compliance j2,j3)"
+                    )));
+                }
+                comp
+            }
+        };
+        let uncertainty = Uncertainty::from_information(model, &calibration.information, &self.prior)
+            .ok_or_else(|| {
+                TreeError::Refused(format!(
+                    "{file}: key 'information_matrix.matrix': not positive semi-definite (with the prior it has no covariance); re-run `rapidfix calibrate`, or check the file"
+                ))
+            })?;
+        Ok((comp, Some(uncertainty)))
+    }
+
+    /// What backup `b` says against compensating its task `task` with a calibration of
+    /// `robot`: refused ([`TreeError::Refused`], naming the evidence) or the robot's placement,
+    /// whose notes go to `notice`. With `absolute_accuracy` false the backup's Absolute
+    /// Accuracy verdict is taken as given (a tree asks it once, not once per task).
+    pub fn placement(
+        &self,
+        b: &backup::Backup,
+        task: &backup::Task,
+        robot: &str,
+        absolute_accuracy: bool,
+        notice: &mut dyn FnMut(Notice),
+    ) -> Result<TaskPlacement, TreeError> {
+        let placement = if absolute_accuracy {
+            backup::check_calibration_fits(
+                b,
+                task,
+                robot,
+                self.ignore_absolute_accuracy,
+                self.force_robot,
+            )
+        } else {
+            backup::task_placement(b, task, robot, self.force_robot)
+        }
+        .map_err(TreeError::Refused)?;
+        for n in &placement.notes {
+            notice(Notice::Note(n.clone()));
+        }
+        Ok(placement)
+    }
+
+    /// The per-target settings for a task placed as `placement` (its base frame is used when
+    /// the settings give none).
+    pub fn program_options(&self, placement: &TaskPlacement) -> ProgramOptions {
+        ProgramOptions {
+            base_frame: self
+                .base_frame
+                .or(placement.base_frame)
+                .unwrap_or_else(Pose::identity),
+            moving_base: placement.moving_base.clone(),
+            ..self.program.clone()
+        }
+    }
+}
+
+/// The rewritten bytes of `program` with `report`'s edits, and, when they changed and `mark`
+/// is given (the calibration file's bytes and the module's file name), the compensation mark
+/// after the `MODULE` line ([`rapid::mark`]).
+pub fn written_module(
+    program: &rapid::Program,
+    report: &ProgramReport,
+    mark: Option<(&[u8], &str)>,
+) -> Result<Vec<u8>, RapidError> {
+    let mut bytes = program.rewrite(&report.edits)?;
+    if let Some((calibration, name)) = mark
+        && bytes != program.source()
+    {
+        let mark = rapid::mark::Mark::new(calibration, name, program.source());
+        if let Some(m) = rapid::mark::insert(&bytes, &mark) {
+            bytes = m;
+        }
+    }
+    Ok(bytes)
+}
+
+/// The file name of `path` (for the compensation mark).
+pub fn file_name_of(path: &Path) -> String {
+    path.file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default()
+}
+
+/// Where the compensated tree goes.
+#[derive(Debug, Clone, PartialEq)]
+pub enum TreeOutput {
+    /// A new tree in this folder (absent or empty, outside the input tree).
+    OutDir(PathBuf),
+    /// Every changed module replaced, its original kept as `NAME.bak`.
+    InPlace,
+    /// Nowhere (a dry run).
+    Nowhere,
+}
+
+/// What to compensate, and where to.
+pub struct TreeRequest<'a> {
+    /// The task folder or controller backup.
+    pub root: &'a Path,
+    /// The calibrations (`--calibration [TASK=]FILE`).
+    pub specs: &'a [CalibrationSpec],
+    /// Further modules lent to every task as context (read, never rewritten).
+    pub with: &'a [PathBuf],
+    /// Where the result goes.
+    pub output: TreeOutput,
+    /// Check everything, `output` included, but write nothing.
+    pub dry_run: bool,
+    /// Write the tree although some targets failed (they stay unchanged).
+    pub allow_partial: bool,
+    /// Threads for the per-target work (`None`: all cores).
+    pub jobs: Option<usize>,
+    /// The flags' settings.
+    pub settings: &'a Settings,
+}
+
+/// One compensated module of the tree. Its per-target report keeps only the targets that are
+/// printed (failed, with warnings or a deflection) and no edits, and its parsed module is
+/// dropped with its task, so that a large backup does not hold the model, the report and the
+/// edits of every target until the end.
+pub struct ModuleRun {
+    /// The module's path, as found below the root.
+    pub path: PathBuf,
+    /// `path` canonicalised: the key of the tree's files.
+    pub canon: PathBuf,
+    /// The printed targets and the module's warnings.
+    pub report: ProgramReport,
+    /// Its counts and error statistics.
+    pub summary: Summary,
+    /// Its rewritten bytes differ from the input.
+    pub changed: bool,
+    /// Index of its calibration in the request's `specs`.
+    pub calibration: usize,
+}
+
+/// What a tree run did.
+pub struct TreeRun {
+    /// The root canonicalised (the modules' `canon` lie below it).
+    pub canon_root: PathBuf,
+    /// Every compensated module, task by task, in the tasks' module order.
+    pub modules: Vec<ModuleRun>,
+    /// Tasks left alone, and why (`task T_ROB2 (3 modules): …`).
+    pub left_alone: Vec<String>,
+    /// Failed targets over all modules.
+    pub failed: usize,
+    /// The tree (or the in-place modules) was written.
+    pub written: bool,
+}
+
+impl TreeRun {
+    /// Where module `m` was written (`None` when nothing was, or `--in-place` left it as it
+    /// was).
+    pub fn destination(&self, m: &ModuleRun, output: &TreeOutput) -> Option<PathBuf> {
+        if !self.written {
+            return None;
+        }
+        match output {
+            TreeOutput::OutDir(d) => Some(
+                d.join(
+                    m.canon
+                        .strip_prefix(&self.canon_root)
+                        .unwrap_or(Path::new("")),
+                ),
+            ),
+            TreeOutput::InPlace if m.changed => Some(m.path.clone()),
+            _ => None,
+        }
+    }
+}
+
+/// Checks `--out-dir DIR` before any work (absent or empty, outside the input tree) and gives
+/// the folder it is made in.
+fn out_dir_parent(out_dir: &Path, canon_root: &Path) -> Result<PathBuf, TreeError> {
+    if out_dir.exists() {
+        let empty = out_dir.is_dir()
+            && std::fs::read_dir(out_dir)
+                .map(|mut r| r.next().is_none())
+                .unwrap_or(false);
+        if !empty {
+            return Err(TreeError::Refused(format!(
+                "--out-dir {}: exists and is not an empty folder; choose a new folder (nothing is overwritten)",
+                out_dir.display()
+            )));
+        }
+    }
+    let parent = out_dir
+        .parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(Path::new("."))
+        .to_path_buf();
+    let canon_parent = std::fs::canonicalize(&parent).map_err(|e| {
+        TreeError::failed(
+            format!("--out-dir {}: its folder does not exist", out_dir.display()),
+            e,
+        )
+    })?;
+    if canon_parent.starts_with(canon_root) {
+        return Err(TreeError::Usage(format!(
+            "--out-dir {} lies inside the input tree {}: choose a folder outside it",
+            out_dir.display(),
+            canon_root.display()
+        )));
+    }
+    Ok(parent)
+}
+
+/// Compensates every task of `req.root` with its calibration and writes the tree as
+/// `req.output` says (see the module documentation). Notes and warnings go to `notice` as
+/// they arise.
+pub fn compensate_tree(
+    req: &TreeRequest,
+    notice: &mut dyn FnMut(Notice),
+) -> Result<TreeRun, TreeError> {
+    let root = req.root;
+    let canon_root = std::fs::canonicalize(root)
+        .map_err(|e| TreeError::failed(format!("cannot read {}", root.display()), e))?;
+    let parent = match &req.output {
+        TreeOutput::OutDir(d) => Some(out_dir_parent(d, &canon_root)?),
+        _ => None,
+    };
+    let (tasks, backups) = backup::tasks_of_paths(std::slice::from_ref(&root.to_path_buf()))?;
+    backup::check_calibration_specs(&tasks, req.specs).map_err(TreeError::Usage)?;
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(req.jobs.unwrap_or(0))
+        .build()
+        .map_err(|e| TreeError::failed("cannot start the worker threads".into(), e))?;
+    // --out-dir: the new tree is written under a temporary name beside DIR as its modules are
+    // compensated, and renamed to DIR at the end (removed if the run fails or writes nothing).
+    let dry_run = req.dry_run || req.output == TreeOutput::Nowhere;
+    let staging = match (&req.output, &parent) {
+        (TreeOutput::OutDir(d), Some(p)) if !dry_run => Some(Staging::new(d, p, notice)?),
+        _ => None,
+    };
+    let settings = req.settings;
+    // Each calibration is read once, when a task first needs it.
+    let mut loaded: Vec<Option<Loaded>> = req.specs.iter().map(|_| None).collect();
+    let mut modules_run: Vec<ModuleRun> = Vec::new();
+    // --in-place: the rewritten modules that differ from their input.
+    let mut in_place: HashMap<PathBuf, Vec<u8>> = HashMap::new();
+    let mut failed = 0;
+    let mut left_alone: Vec<String> = Vec::new();
+    // Backups whose Absolute Accuracy verdict was given (once each, not per task).
+    let mut aa_asked: Vec<PathBuf> = Vec::new();
+    for task in &tasks {
+        let b = backup::backup_of(task, &backups);
+        let i = match backup::calibration_for(task, b, req.specs).map_err(TreeError::Usage)? {
+            Ok(i) => i,
+            Err(why) => {
+                if !task.modules.is_empty() {
+                    left_alone.push(format!(
+                        "task {} ({} modules): {why}",
+                        task.label(),
+                        task.modules.len()
+                    ));
+                }
+                continue;
+            }
+        };
+        if loaded[i].is_none() {
+            loaded[i] = Some(settings.load(&req.specs[i].path, notice)?);
+        }
+        let l = loaded[i].as_ref().expect("loaded above");
+        let placement = match b {
+            Some(b) => {
+                let first = !aa_asked.contains(&b.root);
+                aa_asked.push(b.root.clone());
+                settings.placement(b, task, &l.robot, first, notice)?
+            }
+            None => TaskPlacement::default(),
+        };
+        let opts = settings.program_options(&placement);
+        let paths: Vec<PathBuf> = task.modules.iter().chain(req.with).cloned().collect();
+        let mut modules = rapid::read_modules(&paths)?;
+        for (p, m) in paths.iter().zip(&modules) {
+            if let Some(mark) = rapid::mark::find(m.source()) {
+                return Err(TreeError::Refused(format!(
+                    "{}: already compensated by rapidfix {} from \"{}\"; compensating it again would correct the targets twice: compensate the original tree instead",
+                    p.display(),
+                    mark.version,
+                    mark.original
+                )));
+            }
+        }
+        rapid::task::link(&mut modules);
+        // Frames are looked up in the module first, then in the task's modules in order: the
+        // whole task as context finds the same as the others would, and copies nothing.
+        for (k, path) in task.modules.iter().enumerate() {
+            let mut report = pool.install(|| {
+                compensate_program(
+                    &modules[k],
+                    &modules,
+                    &l.comp,
+                    l.uncertainty.as_ref(),
+                    &opts,
+                )
+            });
+            let summary = report.summary();
+            failed += summary.failed;
+            let canon = std::fs::canonicalize(path)
+                .map_err(|e| TreeError::failed(format!("cannot read {}", path.display()), e))?;
+            let mut changed = false;
+            if !dry_run && (failed == 0 || req.allow_partial) {
+                let name = file_name_of(path);
+                let mark = settings
+                    .mark
+                    .then_some((l.file_bytes.as_slice(), name.as_str()));
+                let bytes = written_module(&modules[k], &report, mark)?;
+                if bytes != modules[k].source() {
+                    match &staging {
+                        Some(st) => st.put(&canon_root, &canon, &bytes)?,
+                        None => {
+                            in_place.insert(canon.clone(), bytes);
+                        }
+                    }
+                    changed = true;
+                }
+            }
+            report.edits = Vec::new();
+            report.targets.retain(|t| {
+                t.status == Status::Failed || !t.warnings.is_empty() || t.deflection_mm.is_some()
+            });
+            modules_run.push(ModuleRun {
+                path: path.clone(),
+                canon,
+                report,
+                summary,
+                changed,
+                calibration: i,
+            });
+        }
+        drop(modules);
+    }
+    if modules_run.is_empty() {
+        return Err(TreeError::Refused(format!(
+            "{}: no task was compensated:\n  {}",
+            root.display(),
+            left_alone.join("\n  ")
+        )));
+    }
+    let written = !dry_run && (failed == 0 || req.allow_partial);
+    if written {
+        match (staging, &req.output) {
+            (Some(st), TreeOutput::OutDir(out_dir)) => {
+                let changed: HashSet<PathBuf> = modules_run
+                    .iter()
+                    .filter(|d| d.changed)
+                    .map(|d| d.canon.clone())
+                    .collect();
+                st.finish(&canon_root, out_dir, &changed, notice)?
+            }
+            _ => write_in_place(&in_place)?,
+        }
+    }
+    Ok(TreeRun {
+        canon_root,
+        modules: modules_run,
+        left_alone,
+        failed,
+        written,
+    })
+}
+
+/// Every file below `root` (no symbolic links followed), sorted; what is not a regular file
+/// is a [`Notice::Note`] (it is not copied).
+fn files_below(root: &Path, notice: &mut dyn FnMut(Notice)) -> Result<Vec<PathBuf>, TreeError> {
+    let mut out = Vec::new();
+    let mut stack = vec![root.to_path_buf()];
+    let list =
+        |d: &Path, e: std::io::Error| TreeError::failed(format!("cannot list {}", d.display()), e);
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d).map_err(|e| list(&d, e))? {
+            let e = e.map_err(|e| list(&d, e))?;
+            let t = e.file_type().map_err(|e| list(&d, e))?;
+            if t.is_dir() {
+                stack.push(e.path());
+            } else if t.is_file() {
+                out.push(e.path());
+            } else {
+                notice(Notice::Note(format!(
+                    "{} is not a regular file (a link?): not copied",
+                    e.path().display()
+                )));
+            }
+        }
+    }
+    out.sort();
+    Ok(out)
+}
+
+fn create_dir(d: &Path) -> Result<(), TreeError> {
+    std::fs::create_dir_all(d)
+        .map_err(|e| TreeError::failed(format!("cannot create {}", d.display()), e))
+}
+
+/// The new tree of `--out-dir DIR`, staged beside DIR under a temporary name: each changed
+/// module is written there as soon as it is made, so a large backup's rewritten modules are
+/// not all held in memory; [`Staging::finish`] copies every other file byte for byte and
+/// renames the folder to DIR. Dropped unfinished (an error, failed targets without
+/// --allow-partial) it removes itself: DIR stays absent or as it was. What a killed run
+/// (kill -9) left is removed when the next run starts.
+pub struct Staging {
+    tmp: PathBuf,
+    finished: bool,
+}
+
+impl Staging {
+    /// Starts the staged tree for `out_dir` in folder `parent`, after removing what killed
+    /// runs left there (each a [`Notice::Note`]).
+    pub fn new(
+        out_dir: &Path,
+        parent: &Path,
+        notice: &mut dyn FnMut(Notice),
+    ) -> Result<Staging, TreeError> {
+        for p in crate::output_guard::remove_stale_temporaries(out_dir) {
+            notice(Notice::Note(format!(
+                "removed {} (left by a run that was killed)",
+                p.display()
+            )));
+        }
+        let name = out_dir
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_else(|| "out".into());
+        let tmp = parent.join(format!(".{name}.rapidfix-tmp-{}", std::process::id()));
+        create_dir(&tmp)?;
+        Ok(Staging {
+            tmp,
+            finished: false,
+        })
+    }
+
+    /// The staging folder (it is renamed to DIR by [`Staging::finish`]).
+    pub fn path(&self) -> &Path {
+        &self.tmp
+    }
+
+    /// Writes the new bytes of `file` (canonical, below `canon_root`).
+    pub fn put(&self, canon_root: &Path, file: &Path, bytes: &[u8]) -> Result<(), TreeError> {
+        let rel = file.strip_prefix(canon_root).map_err(|e| {
+            TreeError::failed(
+                format!("{} is not below {}", file.display(), canon_root.display()),
+                e,
+            )
+        })?;
+        let dest = self.tmp.join(rel);
+        if let Some(d) = dest.parent() {
+            create_dir(d)?;
+        }
+        std::fs::write(&dest, bytes)
+            .map_err(|e| TreeError::failed(format!("cannot write {}", dest.display()), e))
+    }
+
+    /// Copies every file of the input tree not in `changed` and renames the tree to `out_dir`;
+    /// what is not copied (a link) is a [`Notice::Note`].
+    pub fn finish(
+        mut self,
+        canon_root: &Path,
+        out_dir: &Path,
+        changed: &HashSet<PathBuf>,
+        notice: &mut dyn FnMut(Notice),
+    ) -> Result<(), TreeError> {
+        for f in files_below(canon_root, notice)? {
+            if changed.contains(&f) {
+                continue;
+            }
+            let Ok(rel) = f.strip_prefix(canon_root) else {
+                continue;
+            };
+            let dest = self.tmp.join(rel);
+            if let Some(d) = dest.parent() {
+                create_dir(d)?;
+            }
+            std::fs::copy(&f, &dest)
+                .map_err(|e| TreeError::failed(format!("cannot write {}", dest.display()), e))?;
+        }
+        if out_dir.exists() {
+            std::fs::remove_dir(out_dir).map_err(|e| {
+                TreeError::failed(format!("cannot replace {}", out_dir.display()), e)
+            })?;
+        }
+        std::fs::rename(&self.tmp, out_dir)
+            .map_err(|e| TreeError::failed(format!("cannot write {}", out_dir.display()), e))?;
+        self.finished = true;
+        Ok(())
+    }
+}
+
+impl Drop for Staging {
+    fn drop(&mut self) {
+        if !self.finished {
+            let _ = std::fs::remove_dir_all(&self.tmp);
+        }
+    }
+}
+
+/// `--in-place` on a folder: every changed module replaced, its original kept as `NAME.bak`
+/// (refused before anything is written when a `.bak` exists: a second run would correct twice).
+/// All `.bak` files and modules are written as one ([`crate::fsutil::write_all_atomic`]), the
+/// `.bak` files first.
+pub fn write_in_place(changed: &HashMap<PathBuf, Vec<u8>>) -> Result<(), TreeError> {
+    let mut paths: Vec<&PathBuf> = changed.keys().collect();
+    paths.sort();
+    let baks: Vec<PathBuf> = paths
+        .iter()
+        .map(|p| PathBuf::from(format!("{}.bak", p.display())))
+        .collect();
+    if let Some(b) = baks.iter().find(|b| b.exists()) {
+        return Err(TreeError::Refused(format!(
+            "--in-place: {} exists (from an earlier --in-place run?); compensating a compensated module corrects it twice. Restore the originals from the .bak files, or remove them if the modules are the originals; nothing was written",
+            b.display()
+        )));
+    }
+    let originals: Vec<Vec<u8>> = paths
+        .iter()
+        .map(|p| {
+            std::fs::read(p)
+                .map_err(|e| TreeError::failed(format!("cannot read {}", p.display()), e))
+        })
+        .collect::<Result<_, _>>()?;
+    let mut files: Vec<(&Path, &[u8])> = Vec::new();
+    for (b, o) in baks.iter().zip(&originals) {
+        files.push((b, o));
+    }
+    for p in &paths {
+        files.push((p, &changed[*p]));
+    }
+    crate::fsutil::write_all_atomic(&files)
+        .map_err(|e| TreeError::failed("--in-place: cannot write the modules".into(), e))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn scratch(name: &str) -> PathBuf {
+        let d = std::env::temp_dir().join(format!(
+            "rapidfix-tree-{name}-{}-{}",
+            std::process::id(),
+            std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map(|d| d.as_nanos())
+                .unwrap_or(0)
+        ));
+        std::fs::create_dir_all(&d).unwrap();
+        d
+    }
+
+    #[test]
+    fn an_unfinished_staging_leaves_nothing_and_a_finished_one_is_the_tree() {
+        let d = scratch("staging");
+        let input = d.join("in");
+        std::fs::create_dir_all(input.join("RAPID/TASK1")).unwrap();
+        std::fs::write(input.join("RAPID/TASK1/a.mod"), b"old a").unwrap();
+        std::fs::write(input.join("RAPID/TASK1/b.mod"), b"b").unwrap();
+        let canon = std::fs::canonicalize(&input).unwrap();
+        let out = d.join("out");
+        {
+            let st = Staging::new(&out, &d, &mut |_| {}).unwrap();
+            st.put(&canon, &canon.join("RAPID/TASK1/a.mod"), b"new a")
+                .unwrap();
+            assert!(st.path().join("RAPID/TASK1/a.mod").exists());
+            // Dropped unfinished (the run failed).
+        }
+        let left: Vec<_> = std::fs::read_dir(&d).unwrap().collect();
+        assert_eq!(left.len(), 1, "only the input is left: {left:?}");
+        assert!(!out.exists());
+        let st = Staging::new(&out, &d, &mut |_| {}).unwrap();
+        let a = canon.join("RAPID/TASK1/a.mod");
+        st.put(&canon, &a, b"new a").unwrap();
+        let mut notes = Vec::new();
+        st.finish(&canon, &out, &HashSet::from([a]), &mut |n| notes.push(n))
+            .unwrap();
+        assert!(notes.is_empty(), "{notes:?}");
+        assert_eq!(
+            std::fs::read(out.join("RAPID/TASK1/a.mod")).unwrap(),
+            b"new a"
+        );
+        assert_eq!(std::fs::read(out.join("RAPID/TASK1/b.mod")).unwrap(), b"b");
+        assert_eq!(
+            std::fs::read(input.join("RAPID/TASK1/a.mod")).unwrap(),
+            b"old a"
+        );
+        assert_eq!(std::fs::read_dir(&d).unwrap().count(), 2);
+        std::fs::remove_dir_all(&d).unwrap();
+    }
+
+    #[cfg(unix)]
+    #[test]
+    fn a_link_in_the_tree_is_noted_and_not_copied() {
+        let d = scratch("link");
+        let input = d.join("in");
+        std::fs::create_dir_all(&input).unwrap();
+        std::fs::write(input.join("a.mod"), b"a").unwrap();
+        std::os::unix::fs::symlink(input.join("a.mod"), input.join("l.mod")).unwrap();
+        let canon = std::fs::canonicalize(&input).unwrap();
+        let out = d.join("out");
+        let st = Staging::new(&out, &d, &mut |_| {}).unwrap();
+        let mut notes = Vec::new();
+        st.finish(&canon, &out, &HashSet::new(), &mut |n| notes.push(n))
+            .unwrap();
+        assert!(
+            matches!(notes.as_slice(), [Notice::Note(m)] if m.contains("l.mod is not a regular file")),
+            "{notes:?}"
+        );
+        assert_eq!(std::fs::read(out.join("a.mod")).unwrap(), b"a");
+        assert!(!out.join("l.mod").exists());
+        std::fs::remove_dir_all(&d).unwrap();
+    }
+
+    #[test]
+    fn in_place_refuses_an_existing_bak_before_writing_anything() {
+        let d = scratch("inplace");
+        let (a, b) = (d.join("a.mod"), d.join("b.mod"));
+        std::fs::write(&a, b"a").unwrap();
+        std::fs::write(&b, b"b").unwrap();
+        std::fs::write(d.join("b.mod.bak"), b"older b").unwrap();
+        let changed = HashMap::from([(a.clone(), b"A".to_vec()), (b.clone(), b"B".to_vec())]);
+        let e = write_in_place(&changed).unwrap_err();
+        assert!(
+            matches!(e, TreeError::Refused(ref m) if m.contains("b.mod.bak exists")),
+            "{e}"
+        );
+        assert_eq!(std::fs::read(&a).unwrap(), b"a");
+        assert!(!d.join("a.mod.bak").exists());
+        std::fs::remove_file(d.join("b.mod.bak")).unwrap();
+        write_in_place(&changed).unwrap();
+        assert_eq!(std::fs::read(&a).unwrap(), b"A");
+        assert_eq!(std::fs::read(d.join("a.mod.bak")).unwrap(), b"a");
+        assert_eq!(std::fs::read(d.join("b.mod.bak")).unwrap(), b"b");
+        std::fs::remove_dir_all(&d).unwrap();
+    }
+
+    #[test]
+    fn an_out_dir_inside_the_input_is_a_usage_error() {
+        let d = scratch("inside");
+        let canon = std::fs::canonicalize(&d).unwrap();
+        let e = out_dir_parent(&d.join("out"), &canon).unwrap_err();
+        assert!(
+            matches!(e, TreeError::Usage(ref m) if m.contains("lies inside the input tree")),
+            "{e}"
+        );
+        std::fs::write(d.join("f"), b"x").unwrap();
+        let e = out_dir_parent(&d, Path::new("/nonexistent-root")).unwrap_err();
+        assert!(
+            matches!(e, TreeError::Refused(ref m) if m.contains("not an empty folder")),
+            "{e}"
+        );
+        std::fs::remove_dir_all(&d).unwrap();
+    }
+}
