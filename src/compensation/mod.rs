@@ -24,8 +24,8 @@
 //! one reflector, a theta6 offset into the reflector's lateral offset, so the compensation does
 //! not depend on that choice.
 
+pub mod job;
 pub mod program;
-pub mod tree;
 pub mod uncertainty;
 
 use crate::calibration::{CalibrationError, base_params, base_pose};

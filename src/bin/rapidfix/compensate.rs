@@ -2,16 +2,12 @@
 //! calibration, verified, written as a module that differs only in the corrected numbers and
 //! the mark line (see `rapidfix::rapid::mark`).
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Result, bail};
 use clap::{Args, ValueEnum};
-use rapidfix::compensation::program::{
-    ProgramOptions, ProgramReport, Status, Summary, compensate_program,
-};
-use rapidfix::compensation::tree::{self, Notice, Settings, TreeError};
+use rapidfix::compensation::job::{JobError, ModuleRequest, Notice, Settings, compensate_module};
+use rapidfix::compensation::program::{ProgramOptions, ProgramReport, Status, Summary};
 use rapidfix::compensation::uncertainty::Prior;
 use rapidfix::compensation::{CompensationOptions, ProgramFrame};
-use rapidfix::output_guard::{Kind as OutputKind, OutputGuard};
-use rapidfix::{fsutil, model_file, rapid};
 use serde_json::{Value, json};
 use std::path::{Path, PathBuf};
 
@@ -150,19 +146,7 @@ fn iterations(s: &str) -> Result<usize, String> {
     }
 }
 
-fn default_output(input: &Path) -> PathBuf {
-    let stem = input
-        .file_stem()
-        .map(|s| s.to_string_lossy().into_owned())
-        .unwrap_or_else(|| "program".into());
-    let name = match input.extension() {
-        Some(ext) => format!("{stem}.compensated.{}", ext.to_string_lossy()),
-        None => format!("{stem}.compensated"),
-    };
-    input.with_file_name(name)
-}
-
-/// The settings of the flags for `rapidfix::compensation::tree`.
+/// The settings of the flags for `rapidfix::compensation::job`.
 pub(crate) fn settings(a: &CompensateArgs) -> Settings {
     Settings {
         frame: match a.frame {
@@ -202,9 +186,9 @@ pub(crate) fn print_notice(n: Notice) {
 }
 
 /// A compensation error for the command: a usage error exits 2.
-pub(crate) fn tree_error(e: TreeError) -> anyhow::Error {
+pub(crate) fn job_error(e: JobError) -> anyhow::Error {
     match e {
-        TreeError::Usage(m) => anyhow::Error::new(crate::common::UsageError(m)),
+        JobError::Usage(m) => anyhow::Error::new(crate::common::UsageError(m)),
         e => anyhow::Error::new(e),
     }
 }
@@ -239,191 +223,23 @@ pub fn run(a: &CompensateArgs) -> Result<u8> {
         );
     }
     let specs = calibration_specs(a)?;
-    // A module of a controller backup: its task says which calibration, and what the backup
-    // says about the robot comes first.
-    let backup = match rapidfix::backup::enclosing_backup(&a.program) {
-        Some(root) => Some(rapidfix::backup::read(&root)?),
-        None => None,
-    };
-    let task = backup
-        .as_ref()
-        .and_then(|b| rapidfix::backup::task_of_file(b, &a.program));
-    let spec = match (&backup, task) {
-        (Some(b), Some(t)) => {
-            rapidfix::backup::check_calibration_specs(&b.tasks, &specs)
-                .map_err(|e| anyhow::Error::new(crate::common::UsageError(e)))?;
-            match rapidfix::backup::calibration_for(t, Some(b), &specs)
-                .map_err(|e| anyhow::Error::new(crate::common::UsageError(e)))?
-            {
-                Ok(i) => &specs[i],
-                Err(why) => bail!("{}: task {}: {why}", a.program.display(), t.label()),
-            }
-        }
-        _ => match specs.as_slice() {
-            [s] if s.task.is_none() => s,
-            [s] => crate::common::usage!(
-                "--calibration {}=…: a task is named only for modules of a controller backup (RAPID/TASKn/…); {} is not one: give --calibration FILE",
-                s.task.as_deref().unwrap_or(""),
-                a.program.display()
-            ),
-            _ => crate::common::usage!(
-                "{}: one module is compensated with one calibration: give --calibration once",
-                a.program.display()
-            ),
-        },
-    };
-    let cal_path = spec.path.clone();
     let settings = settings(a);
-    let calibration = model_file::CalibrationFile::load(&cal_path)?;
-    let model = calibration.model.clone();
-    let verdict = |b, t| {
-        settings
-            .placement(b, t, &model.name, true, &mut print_notice)
-            .map_err(tree_error)
+    let req = ModuleRequest {
+        program: &a.program,
+        specs: &specs,
+        with: &a.with,
+        output: a.output.as_deref(),
+        in_place: a.in_place,
+        dry_run: a.dry_run,
+        allow_partial: a.allow_partial,
+        force: a.force,
+        report_dir: a.report.as_deref(),
+        jobs: a.jobs,
+        settings: &settings,
     };
-    let placement = match (&backup, task) {
-        (Some(b), Some(t)) => verdict(b, t)?,
-        (Some(b), None) => {
-            // A HOME module, or one outside the task folders: the one robot's task.
-            let robot_tasks = b.robot_tasks();
-            match robot_tasks.as_slice() {
-                [t] => verdict(b, t)?,
-                _ => bail!(
-                    "{}: lies in backup {} but in none of its tasks, and the backup has {} robot tasks: which robot runs it is not known; compensate it outside the backup with --base-frame as needed",
-                    a.program.display(),
-                    b.root.display(),
-                    robot_tasks.len()
-                ),
-            }
-        }
-        (None, _) => rapidfix::backup::TaskPlacement::default(),
-    };
-
-    // Output path checks before any work.
-    let output = if a.in_place {
-        a.program.clone()
-    } else {
-        a.output
-            .clone()
-            .unwrap_or_else(|| default_output(&a.program))
-    };
-    let bak = PathBuf::from(format!("{}.bak", a.program.display()));
-    // A second --in-place run would replace the original in the .bak by the compensated
-    // module, and correct the targets twice.
-    if !a.dry_run && a.in_place && bak.exists() {
-        bail!(
-            "--in-place: {} exists (from an earlier --in-place run?); compensating a compensated module corrects it twice. Restore the original from the .bak, or remove the .bak if {} is the original",
-            bak.display(),
-            a.program.display()
-        );
-    }
-    let mut guard = OutputGuard::new(a.force);
-    guard.input("PROGRAM", &a.program);
-    guard.input("--calibration", &cal_path);
-    for w in &a.with {
-        guard.input("--with", w);
-    }
-    if !a.dry_run {
-        if a.in_place {
-            guard.in_place("--in-place", &a.program, OutputKind::Rapid);
-            guard.output("--in-place (.bak)", &bak, OutputKind::Rapid);
-        } else {
-            guard.output("-o", &output, OutputKind::Rapid);
-        }
-    }
-    if let Some(dir) = &a.report {
-        guard.output("--report", dir, OutputKind::Report);
-    }
-    crate::common::check_outputs(&guard)?;
-
-    // The module and the --with modules are one task: moves in any of them reach targets
-    // declared in another (through assignments and arrays of names too).
-    let first = rapid::read_module(&a.program)?;
-    if let Some(m) = rapid::mark::find(first.source()) {
-        bail!(
-            "{}: already compensated by rapidfix {} from \"{}\" (sha256 {}); compensating it again would correct the targets twice: compensate the original instead",
-            a.program.display(),
-            m.version,
-            m.original,
-            m.original_sha256
-        );
-    }
-    let mut modules = vec![first];
-    for w in &a.with {
-        modules.push(rapid::read_module(w)?);
-    }
-    rapid::task::link(&mut modules);
-    let program = modules.remove(0);
-    let context = modules;
-    let (comp, uncertainty) = settings
-        .compensator(&calibration, &cal_path, &mut print_notice)
-        .map_err(tree_error)?;
-    let opts = settings.program_options(&placement);
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(a.jobs.unwrap_or(0))
-        .build()
-        .context("cannot start the worker threads")?;
-    let report =
-        pool.install(|| compensate_program(&program, &context, &comp, uncertainty.as_ref(), &opts));
-    let summary = report.summary();
+    let run = compensate_module(&req, &mut print_notice).map_err(job_error)?;
+    let (report, summary, written) = (&run.report, &run.summary, &run.written);
     let failed = summary.failed > 0;
-
-    let mut written = None;
-    let mut new_output = false;
-    if !a.dry_run && (!failed || a.allow_partial) {
-        let cal_bytes = match settings.mark {
-            true => Some(
-                std::fs::read(&cal_path)
-                    .with_context(|| format!("cannot read {}", cal_path.display()))?,
-            ),
-            false => None,
-        };
-        let name = tree::file_name_of(&a.program);
-        let mark = cal_bytes.as_deref().map(|c| (c, name.as_str()));
-        let bytes = tree::written_module(&program, &report, mark)?;
-        if a.in_place {
-            // The .bak and the module, both or neither.
-            fsutil::write_all_atomic(&[(&bak, program.source()), (&output, &bytes)]).with_context(
-                || format!("cannot write {} and {}", bak.display(), output.display()),
-            )?;
-        } else {
-            new_output = !output.exists();
-            fsutil::write_atomic(&output, &bytes)
-                .with_context(|| format!("cannot write {}", output.display()))?;
-        }
-        written = Some(output.clone());
-    }
-    if let Some(dir) = &a.report {
-        let doc = json!({
-            "program": a.program.display().to_string(),
-            "calibration": cal_path.display().to_string(),
-            "output": written.as_ref().map(|p| p.display().to_string()),
-            "units": "mm, degrees",
-            "summary": summary,
-            "warnings": report.warnings,
-            "targets": report.targets,
-        });
-        let json_bytes = (serde_json::to_string_pretty(&doc)? + "\n").into_bytes();
-        let (program, calibration) = (
-            a.program.display().to_string(),
-            cal_path.display().to_string(),
-        );
-        let output = written.as_ref().map(|p| p.display().to_string());
-        let input = rapidfix::report::compensation::CompensationInput {
-            report: &report,
-            program: &program,
-            calibration: &calibration,
-            output: output.as_deref(),
-            report_json: &json_bytes,
-        };
-        if let Err(e) = rapidfix::report::compensation::compensation_report(&input).write(dir) {
-            // No partial output: a module this run created goes with the failed report.
-            if new_output && let Some(p) = &written {
-                let _ = std::fs::remove_file(p);
-            }
-            return Err(anyhow::Error::new(e).context("--report"));
-        }
-    }
     let mut out = String::new();
     if a.json {
         let failures: Vec<Value> = report
@@ -442,8 +258,8 @@ pub fn run(a: &CompensateArgs) -> Result<u8> {
     } else {
         print_text(
             &mut out,
-            &report,
-            &summary,
+            report,
+            summary,
             &a.program,
             written.as_deref(),
             a.dry_run,
@@ -454,7 +270,7 @@ pub fn run(a: &CompensateArgs) -> Result<u8> {
     // The command ends here and the process with it: freeing the parsed modules and the
     // per-target report (several small allocations per target) would only cost time, 5 % of
     // the command on a 20,000-target module (callgrind).
-    std::mem::forget((program, context, report));
+    std::mem::forget(run);
     Ok(if failed && !a.allow_partial { 3 } else { 0 })
 }
 

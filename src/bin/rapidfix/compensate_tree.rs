@@ -1,11 +1,11 @@
 //! `rapidfix compensate FOLDER --out-dir DIR`: a task folder or a controller backup compensated
-//! as whole programs and written back as a whole tree (`rapidfix::compensation::tree`); this
+//! as whole programs and written back as a whole tree (`rapidfix::compensation::job`); this
 //! file prints what it did.
 
-use crate::compensate::{CompensateArgs, calibration_specs, print_text, settings, tree_error};
+use crate::compensate::{CompensateArgs, calibration_specs, job_error, print_text, settings};
 use anyhow::Result;
+use rapidfix::compensation::job::{TreeModule, TreeOutput, TreeRequest, compensate_tree};
 use rapidfix::compensation::program::Status;
-use rapidfix::compensation::tree::{ModuleRun, TreeOutput, TreeRequest, compensate_tree};
 
 /// Runs the tree mode of `rapidfix compensate` (PROGRAM is a folder).
 pub fn run(a: &CompensateArgs) -> Result<u8> {
@@ -38,7 +38,7 @@ pub fn run(a: &CompensateArgs) -> Result<u8> {
         jobs: a.jobs,
         settings: &settings,
     };
-    let run = compensate_tree(&req, &mut crate::compensate::print_notice).map_err(tree_error)?;
+    let run = compensate_tree(&req, &mut crate::compensate::print_notice).map_err(job_error)?;
     let (write, failed) = (run.written, run.failed);
     let out_dir = match &output {
         TreeOutput::OutDir(d) => Some(d),
@@ -48,7 +48,7 @@ pub fn run(a: &CompensateArgs) -> Result<u8> {
     if a.json {
         let modules: Vec<serde_json::Value> = results
             .iter()
-            .map(|ModuleRun { path, report, summary, changed, calibration: i, .. }| {
+            .map(|TreeModule { path, report, summary, changed, calibration: i, .. }| {
                 let failed: Vec<serde_json::Value> = report
                     .targets
                     .iter()

@@ -1,8 +1,8 @@
-//! Compensating a whole program: every task of a task folder or a controller backup, each with
-//! its calibration, written back as a whole tree (`rapidfix compensate FOLDER --out-dir DIR` or
-//! `--in-place`).
+//! A compensation job as `rapidfix compensate` runs it: one module ([`compensate_module`]) or
+//! a whole program — every task of a task folder or a controller backup, each with its
+//! calibration — written back as a whole tree ([`compensate_tree`]).
 //!
-//! The steps, in [`compensate_tree`]:
+//! The steps of a tree:
 //! 1. the tasks of the folder ([`crate::backup::tasks_of_paths`]) and, per task, its
 //!    calibration ([`crate::backup::calibration_for`]); a task without one is left alone;
 //! 2. per backup, what it says against the calibration's robot (Absolute Accuracy, the robot
@@ -14,8 +14,11 @@
 //!    ([`Staging`]); `--in-place` replaces every changed module, each original kept as `.bak`
 //!    ([`write_in_place`]). A failure leaves DIR absent (or as it was) and the inputs untouched.
 //!
+//! One module is the same with its `--with` modules as the task, its output checked before
+//! any work ([`crate::output_guard`]) and written atomically, with its `.bak` for `--in-place`.
+//!
 //! Nothing is printed here: notes and warnings go to the caller's `notice`, the results come
-//! back in a [`TreeRun`].
+//! back in a [`TreeRun`] or a [`ModuleRun`].
 
 use std::collections::{HashMap, HashSet};
 use std::path::{Path, PathBuf};
@@ -26,11 +29,12 @@ use super::{CompensationOptions, Compensator, ProgramFrame};
 use crate::backup::{self, BackupError, CalibrationSpec, TaskPlacement};
 use crate::kinematics::Pose;
 use crate::model_file::{CalibrationFile, ModelFileError};
+use crate::output_guard::{GuardError, Kind as OutputKind, OutputGuard};
 use crate::rapid::{self, RapidError};
 
 /// Why a compensation run stopped (nothing was written).
 #[derive(Debug, thiserror::Error)]
-pub enum TreeError {
+pub enum JobError {
     /// A bad flag value or combination: the command exits 2.
     #[error("{0}")]
     Usage(String),
@@ -47,6 +51,10 @@ pub enum TreeError {
     /// A calibration file that cannot be read.
     #[error(transparent)]
     Calibration(#[from] ModelFileError),
+    /// An output that must not be written (an input, a file of another kind); see
+    /// [`GuardError::is_usage`] for the ones that are usage errors.
+    #[error(transparent)]
+    Guard(#[from] GuardError),
     /// `what` failed because of `source` (a file that cannot be read or written, a calibration
     /// that cannot be used).
     #[error("{what}")]
@@ -59,9 +67,9 @@ pub enum TreeError {
     },
 }
 
-impl TreeError {
+impl JobError {
     fn failed(what: String, source: impl Into<Box<dyn std::error::Error + Send + Sync>>) -> Self {
-        TreeError::Failed {
+        JobError::Failed {
             what,
             source: source.into(),
         }
@@ -131,10 +139,10 @@ pub struct Loaded {
 impl Settings {
     /// Reads the calibration at `path` and makes its compensator; a setting that has no
     /// effect with it is a [`Notice::Warning`].
-    pub fn load(&self, path: &Path, notice: &mut dyn FnMut(Notice)) -> Result<Loaded, TreeError> {
+    pub fn load(&self, path: &Path, notice: &mut dyn FnMut(Notice)) -> Result<Loaded, JobError> {
         let calibration = CalibrationFile::load(path)?;
         let file_bytes = std::fs::read(path)
-            .map_err(|e| TreeError::failed(format!("cannot read {}", path.display()), e))?;
+            .map_err(|e| JobError::failed(format!("cannot read {}", path.display()), e))?;
         let (comp, uncertainty) = self.compensator(&calibration, path, notice)?;
         Ok(Loaded {
             robot: calibration.model.name.clone(),
@@ -151,12 +159,12 @@ impl Settings {
         calibration: &CalibrationFile,
         path: &Path,
         notice: &mut dyn FnMut(Notice),
-    ) -> Result<(Compensator, Option<Uncertainty>), TreeError> {
+    ) -> Result<(Compensator, Option<Uncertainty>), JobError> {
         let file = path.display();
         let model = &calibration.model;
         let comp = Compensator::new(model, &calibration.parameters, self.frame, self.options)
             .map_err(|e| {
-                TreeError::failed(
+                JobError::failed(
                     format!("{file}: the calibrated model cannot be used for compensation"),
                     e,
                 )
@@ -175,7 +183,7 @@ impl Settings {
         };
         let uncertainty = Uncertainty::from_information(model, &calibration.information, &self.prior)
             .ok_or_else(|| {
-                TreeError::Refused(format!(
+                JobError::Refused(format!(
                     "{file}: key 'information_matrix.matrix': not positive semi-definite (with the prior it has no covariance); re-run `rapidfix calibrate`, or check the file"
                 ))
             })?;
@@ -183,7 +191,7 @@ impl Settings {
     }
 
     /// What backup `b` says against compensating its task `task` with a calibration of
-    /// `robot`: refused ([`TreeError::Refused`], naming the evidence) or the robot's placement,
+    /// `robot`: refused ([`JobError::Refused`], naming the evidence) or the robot's placement,
     /// whose notes go to `notice`. With `absolute_accuracy` false the backup's Absolute
     /// Accuracy verdict is taken as given (a tree asks it once, not once per task).
     pub fn placement(
@@ -193,7 +201,7 @@ impl Settings {
         robot: &str,
         absolute_accuracy: bool,
         notice: &mut dyn FnMut(Notice),
-    ) -> Result<TaskPlacement, TreeError> {
+    ) -> Result<TaskPlacement, JobError> {
         let placement = if absolute_accuracy {
             backup::check_calibration_fits(
                 b,
@@ -205,7 +213,7 @@ impl Settings {
         } else {
             backup::task_placement(b, task, robot, self.force_robot)
         }
-        .map_err(TreeError::Refused)?;
+        .map_err(JobError::Refused)?;
         for n in &placement.notes {
             notice(Notice::Note(n.clone()));
         }
@@ -288,7 +296,7 @@ pub struct TreeRequest<'a> {
 /// printed (failed, with warnings or a deflection) and no edits, and its parsed module is
 /// dropped with its task, so that a large backup does not hold the model, the report and the
 /// edits of every target until the end.
-pub struct ModuleRun {
+pub struct TreeModule {
     /// The module's path, as found below the root.
     pub path: PathBuf,
     /// `path` canonicalised: the key of the tree's files.
@@ -308,7 +316,7 @@ pub struct TreeRun {
     /// The root canonicalised (the modules' `canon` lie below it).
     pub canon_root: PathBuf,
     /// Every compensated module, task by task, in the tasks' module order.
-    pub modules: Vec<ModuleRun>,
+    pub modules: Vec<TreeModule>,
     /// Tasks left alone, and why (`task T_ROB2 (3 modules): …`).
     pub left_alone: Vec<String>,
     /// Failed targets over all modules.
@@ -320,7 +328,7 @@ pub struct TreeRun {
 impl TreeRun {
     /// Where module `m` was written (`None` when nothing was, or `--in-place` left it as it
     /// was).
-    pub fn destination(&self, m: &ModuleRun, output: &TreeOutput) -> Option<PathBuf> {
+    pub fn destination(&self, m: &TreeModule, output: &TreeOutput) -> Option<PathBuf> {
         if !self.written {
             return None;
         }
@@ -340,14 +348,14 @@ impl TreeRun {
 
 /// Checks `--out-dir DIR` before any work (absent or empty, outside the input tree) and gives
 /// the folder it is made in.
-fn out_dir_parent(out_dir: &Path, canon_root: &Path) -> Result<PathBuf, TreeError> {
+fn out_dir_parent(out_dir: &Path, canon_root: &Path) -> Result<PathBuf, JobError> {
     if out_dir.exists() {
         let empty = out_dir.is_dir()
             && std::fs::read_dir(out_dir)
                 .map(|mut r| r.next().is_none())
                 .unwrap_or(false);
         if !empty {
-            return Err(TreeError::Refused(format!(
+            return Err(JobError::Refused(format!(
                 "--out-dir {}: exists and is not an empty folder; choose a new folder (nothing is overwritten)",
                 out_dir.display()
             )));
@@ -359,13 +367,13 @@ fn out_dir_parent(out_dir: &Path, canon_root: &Path) -> Result<PathBuf, TreeErro
         .unwrap_or(Path::new("."))
         .to_path_buf();
     let canon_parent = std::fs::canonicalize(&parent).map_err(|e| {
-        TreeError::failed(
+        JobError::failed(
             format!("--out-dir {}: its folder does not exist", out_dir.display()),
             e,
         )
     })?;
     if canon_parent.starts_with(canon_root) {
-        return Err(TreeError::Usage(format!(
+        return Err(JobError::Usage(format!(
             "--out-dir {} lies inside the input tree {}: choose a folder outside it",
             out_dir.display(),
             canon_root.display()
@@ -380,20 +388,20 @@ fn out_dir_parent(out_dir: &Path, canon_root: &Path) -> Result<PathBuf, TreeErro
 pub fn compensate_tree(
     req: &TreeRequest,
     notice: &mut dyn FnMut(Notice),
-) -> Result<TreeRun, TreeError> {
+) -> Result<TreeRun, JobError> {
     let root = req.root;
     let canon_root = std::fs::canonicalize(root)
-        .map_err(|e| TreeError::failed(format!("cannot read {}", root.display()), e))?;
+        .map_err(|e| JobError::failed(format!("cannot read {}", root.display()), e))?;
     let parent = match &req.output {
         TreeOutput::OutDir(d) => Some(out_dir_parent(d, &canon_root)?),
         _ => None,
     };
     let (tasks, backups) = backup::tasks_of_paths(std::slice::from_ref(&root.to_path_buf()))?;
-    backup::check_calibration_specs(&tasks, req.specs).map_err(TreeError::Usage)?;
+    backup::check_calibration_specs(&tasks, req.specs).map_err(JobError::Usage)?;
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(req.jobs.unwrap_or(0))
         .build()
-        .map_err(|e| TreeError::failed("cannot start the worker threads".into(), e))?;
+        .map_err(|e| JobError::failed("cannot start the worker threads".into(), e))?;
     // --out-dir: the new tree is written under a temporary name beside DIR as its modules are
     // compensated, and renamed to DIR at the end (removed if the run fails or writes nothing).
     let dry_run = req.dry_run || req.output == TreeOutput::Nowhere;
@@ -404,7 +412,7 @@ pub fn compensate_tree(
     let settings = req.settings;
     // Each calibration is read once, when a task first needs it.
     let mut loaded: Vec<Option<Loaded>> = req.specs.iter().map(|_| None).collect();
-    let mut modules_run: Vec<ModuleRun> = Vec::new();
+    let mut modules_run: Vec<TreeModule> = Vec::new();
     // --in-place: the rewritten modules that differ from their input.
     let mut in_place: HashMap<PathBuf, Vec<u8>> = HashMap::new();
     let mut failed = 0;
@@ -413,7 +421,7 @@ pub fn compensate_tree(
     let mut aa_asked: Vec<PathBuf> = Vec::new();
     for task in &tasks {
         let b = backup::backup_of(task, &backups);
-        let i = match backup::calibration_for(task, b, req.specs).map_err(TreeError::Usage)? {
+        let i = match backup::calibration_for(task, b, req.specs).map_err(JobError::Usage)? {
             Ok(i) => i,
             Err(why) => {
                 if !task.modules.is_empty() {
@@ -443,7 +451,7 @@ pub fn compensate_tree(
         let mut modules = rapid::read_modules(&paths)?;
         for (p, m) in paths.iter().zip(&modules) {
             if let Some(mark) = rapid::mark::find(m.source()) {
-                return Err(TreeError::Refused(format!(
+                return Err(JobError::Refused(format!(
                     "{}: already compensated by rapidfix {} from \"{}\"; compensating it again would correct the targets twice: compensate the original tree instead",
                     p.display(),
                     mark.version,
@@ -467,7 +475,7 @@ pub fn compensate_tree(
             let summary = report.summary();
             failed += summary.failed;
             let canon = std::fs::canonicalize(path)
-                .map_err(|e| TreeError::failed(format!("cannot read {}", path.display()), e))?;
+                .map_err(|e| JobError::failed(format!("cannot read {}", path.display()), e))?;
             let mut changed = false;
             if !dry_run && (failed == 0 || req.allow_partial) {
                 let name = file_name_of(path);
@@ -489,7 +497,7 @@ pub fn compensate_tree(
             report.targets.retain(|t| {
                 t.status == Status::Failed || !t.warnings.is_empty() || t.deflection_mm.is_some()
             });
-            modules_run.push(ModuleRun {
+            modules_run.push(TreeModule {
                 path: path.clone(),
                 canon,
                 report,
@@ -501,7 +509,7 @@ pub fn compensate_tree(
         drop(modules);
     }
     if modules_run.is_empty() {
-        return Err(TreeError::Refused(format!(
+        return Err(JobError::Refused(format!(
             "{}: no task was compensated:\n  {}",
             root.display(),
             left_alone.join("\n  ")
@@ -530,13 +538,309 @@ pub fn compensate_tree(
     })
 }
 
+/// What to compensate in one module, and where to.
+pub struct ModuleRequest<'a> {
+    /// The module (`.mod`, `.prg`, `.sys`).
+    pub program: &'a Path,
+    /// The calibrations given (one, or `TASK=FILE` for a module of a backup's task).
+    pub specs: &'a [CalibrationSpec],
+    /// Further modules of the same task (read, never rewritten).
+    pub with: &'a [PathBuf],
+    /// The output module (`None`: [`default_output`]); ignored with `in_place`.
+    pub output: Option<&'a Path>,
+    /// Replace the module, its original kept as `NAME.bak` (refused when that exists).
+    pub in_place: bool,
+    /// Check and compensate, write nothing.
+    pub dry_run: bool,
+    /// Write the module although some targets failed (they stay unchanged).
+    pub allow_partial: bool,
+    /// Replace an existing RAPID module at `output` (and a rapidfix report at `report_dir`).
+    pub force: bool,
+    /// Also write a report folder: `index.html`, `report.json`, the charts' data.
+    pub report_dir: Option<&'a Path>,
+    /// Threads for the per-target work (`None`: all cores).
+    pub jobs: Option<usize>,
+    /// The flags' settings.
+    pub settings: &'a Settings,
+}
+
+/// What compensating one module did.
+pub struct ModuleRun {
+    /// The calibration file used.
+    pub calibration: PathBuf,
+    /// The module first, then the `with` modules, parsed and linked.
+    pub modules: Vec<rapid::Program>,
+    /// Every target's result, and the edits.
+    pub report: ProgramReport,
+    /// Its counts and error statistics.
+    pub summary: Summary,
+    /// The module written, if one was.
+    pub written: Option<PathBuf>,
+}
+
+/// `<stem>.compensated.<ext>` beside `input`: where a compensated module goes by default.
+pub fn default_output(input: &Path) -> PathBuf {
+    let stem = input
+        .file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "program".into());
+    let name = match input.extension() {
+        Some(ext) => format!("{stem}.compensated.{}", ext.to_string_lossy()),
+        None => format!("{stem}.compensated"),
+    };
+    input.with_file_name(name)
+}
+
+/// Compensates one module with its calibration (the `with` modules as its task), checks the
+/// outputs before any work and writes the module (and the report folder) as `req` says.
+pub fn compensate_module(
+    req: &ModuleRequest,
+    notice: &mut dyn FnMut(Notice),
+) -> Result<ModuleRun, JobError> {
+    let program_path = req.program;
+    let specs = req.specs;
+    let settings = req.settings;
+    // A module of a controller backup: its task says which calibration, and what the backup
+    // says about the robot comes first.
+    let backup = match backup::enclosing_backup(program_path) {
+        Some(root) => Some(backup::read(&root)?),
+        None => None,
+    };
+    let task = backup
+        .as_ref()
+        .and_then(|b| backup::task_of_file(b, program_path));
+    let spec = match (&backup, task) {
+        (Some(b), Some(t)) => {
+            backup::check_calibration_specs(&b.tasks, specs).map_err(JobError::Usage)?;
+            match backup::calibration_for(t, Some(b), specs).map_err(JobError::Usage)? {
+                Ok(i) => &specs[i],
+                Err(why) => {
+                    return Err(JobError::Refused(format!(
+                        "{}: task {}: {why}",
+                        program_path.display(),
+                        t.label()
+                    )));
+                }
+            }
+        }
+        _ => match specs {
+            [s] if s.task.is_none() => s,
+            [s] => {
+                return Err(JobError::Usage(format!(
+                    "--calibration {}=…: a task is named only for modules of a controller backup (RAPID/TASKn/…); {} is not one: give --calibration FILE",
+                    s.task.as_deref().unwrap_or(""),
+                    program_path.display()
+                )));
+            }
+            _ => {
+                return Err(JobError::Usage(format!(
+                    "{}: one module is compensated with one calibration: give --calibration once",
+                    program_path.display()
+                )));
+            }
+        },
+    };
+    let cal_path = spec.path.clone();
+    let calibration = CalibrationFile::load(&cal_path)?;
+    let robot = calibration.model.name.clone();
+    let placement = match (&backup, task) {
+        (Some(b), Some(t)) => settings.placement(b, t, &robot, true, notice)?,
+        (Some(b), None) => {
+            // A HOME module, or one outside the task folders: the one robot's task.
+            let robot_tasks = b.robot_tasks();
+            match robot_tasks.as_slice() {
+                [t] => settings.placement(b, t, &robot, true, notice)?,
+                _ => {
+                    return Err(JobError::Refused(format!(
+                        "{}: lies in backup {} but in none of its tasks, and the backup has {} robot tasks: which robot runs it is not known; compensate it outside the backup with --base-frame as needed",
+                        program_path.display(),
+                        b.root.display(),
+                        robot_tasks.len()
+                    )));
+                }
+            }
+        }
+        (None, _) => TaskPlacement::default(),
+    };
+
+    // Output path checks before any work.
+    let output = if req.in_place {
+        program_path.to_path_buf()
+    } else {
+        req.output
+            .map(Path::to_path_buf)
+            .unwrap_or_else(|| default_output(program_path))
+    };
+    let bak = PathBuf::from(format!("{}.bak", program_path.display()));
+    // A second --in-place run would replace the original in the .bak by the compensated
+    // module, and correct the targets twice.
+    if !req.dry_run && req.in_place && bak.exists() {
+        return Err(JobError::Refused(format!(
+            "--in-place: {} exists (from an earlier --in-place run?); compensating a compensated module corrects it twice. Restore the original from the .bak, or remove the .bak if {} is the original",
+            bak.display(),
+            program_path.display()
+        )));
+    }
+    let mut guard = OutputGuard::new(req.force);
+    guard.input("PROGRAM", program_path);
+    guard.input("--calibration", &cal_path);
+    for w in req.with {
+        guard.input("--with", w);
+    }
+    if !req.dry_run {
+        if req.in_place {
+            guard.in_place("--in-place", program_path, OutputKind::Rapid);
+            guard.output("--in-place (.bak)", &bak, OutputKind::Rapid);
+        } else {
+            guard.output("-o", &output, OutputKind::Rapid);
+        }
+    }
+    if let Some(dir) = req.report_dir {
+        guard.output("--report", dir, OutputKind::Report);
+    }
+    match guard.check() {
+        Ok(c) => {
+            for p in c.removed_stale {
+                notice(Notice::Note(format!(
+                    "removed {} (left by a run that was killed)",
+                    p.display()
+                )));
+            }
+        }
+        Err(e) if e.is_usage() => return Err(JobError::Usage(e.to_string())),
+        Err(e) => return Err(e.into()),
+    }
+
+    // The module and the --with modules are one task: moves in any of them reach targets
+    // declared in another (through assignments and arrays of names too).
+    let first = rapid::read_module(program_path)?;
+    if let Some(m) = rapid::mark::find(first.source()) {
+        return Err(JobError::Refused(format!(
+            "{}: already compensated by rapidfix {} from \"{}\" (sha256 {}); compensating it again would correct the targets twice: compensate the original instead",
+            program_path.display(),
+            m.version,
+            m.original,
+            m.original_sha256
+        )));
+    }
+    let mut modules = vec![first];
+    for w in req.with {
+        modules.push(rapid::read_module(w)?);
+    }
+    rapid::task::link(&mut modules);
+    let (comp, uncertainty) = settings.compensator(&calibration, &cal_path, notice)?;
+    let opts = settings.program_options(&placement);
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(req.jobs.unwrap_or(0))
+        .build()
+        .map_err(|e| JobError::failed("cannot start the worker threads".into(), e))?;
+    let (program, context) = modules.split_first().expect("the module is first");
+    let report =
+        pool.install(|| compensate_program(program, context, &comp, uncertainty.as_ref(), &opts));
+    let summary = report.summary();
+    let failed = summary.failed > 0;
+
+    let mut written = None;
+    let mut new_output = false;
+    if !req.dry_run && (!failed || req.allow_partial) {
+        let cal_bytes =
+            match settings.mark {
+                true => Some(std::fs::read(&cal_path).map_err(|e| {
+                    JobError::failed(format!("cannot read {}", cal_path.display()), e)
+                })?),
+                false => None,
+            };
+        let name = file_name_of(program_path);
+        let mark = cal_bytes.as_deref().map(|c| (c, name.as_str()));
+        let bytes = written_module(program, &report, mark)?;
+        if req.in_place {
+            // The .bak and the module, both or neither.
+            crate::fsutil::write_all_atomic(&[(&bak, program.source()), (&output, &bytes)])
+                .map_err(|e| {
+                    JobError::failed(
+                        format!("cannot write {} and {}", bak.display(), output.display()),
+                        e,
+                    )
+                })?;
+        } else {
+            new_output = !output.exists();
+            crate::fsutil::write_atomic(&output, &bytes)
+                .map_err(|e| JobError::failed(format!("cannot write {}", output.display()), e))?;
+        }
+        written = Some(output.clone());
+    }
+    if let Some(dir) = req.report_dir {
+        let result = write_report(
+            dir,
+            program_path,
+            &cal_path,
+            written.as_deref(),
+            &report,
+            &summary,
+        );
+        if let Err(e) = result {
+            // No partial output: a module this run created goes with the failed report.
+            if new_output && let Some(p) = &written {
+                let _ = std::fs::remove_file(p);
+            }
+            return Err(e);
+        }
+    }
+    Ok(ModuleRun {
+        calibration: cal_path,
+        modules,
+        report,
+        summary,
+        written,
+    })
+}
+
+/// The report folder of one compensated module: `report.json` (every target's figures) and
+/// the HTML report with its charts ([`crate::report::compensation`]).
+fn write_report(
+    dir: &Path,
+    program: &Path,
+    calibration: &Path,
+    written: Option<&Path>,
+    report: &ProgramReport,
+    summary: &Summary,
+) -> Result<(), JobError> {
+    let doc = serde_json::json!({
+        "program": program.display().to_string(),
+        "calibration": calibration.display().to_string(),
+        "output": written.map(|p| p.display().to_string()),
+        "units": "mm, degrees",
+        "summary": summary,
+        "warnings": report.warnings,
+        "targets": report.targets,
+    });
+    let json = serde_json::to_string_pretty(&doc)
+        .map_err(|e| JobError::failed("--report: cannot write report.json".into(), e))?;
+    let json_bytes = (json + "\n").into_bytes();
+    let (program, calibration) = (
+        program.display().to_string(),
+        calibration.display().to_string(),
+    );
+    let output = written.map(|p| p.display().to_string());
+    let input = crate::report::compensation::CompensationInput {
+        report,
+        program: &program,
+        calibration: &calibration,
+        output: output.as_deref(),
+        report_json: &json_bytes,
+    };
+    crate::report::compensation::compensation_report(&input)
+        .write(dir)
+        .map_err(|e| JobError::failed("--report".into(), e))
+}
+
 /// Every file below `root` (no symbolic links followed), sorted; what is not a regular file
 /// is a [`Notice::Note`] (it is not copied).
-fn files_below(root: &Path, notice: &mut dyn FnMut(Notice)) -> Result<Vec<PathBuf>, TreeError> {
+fn files_below(root: &Path, notice: &mut dyn FnMut(Notice)) -> Result<Vec<PathBuf>, JobError> {
     let mut out = Vec::new();
     let mut stack = vec![root.to_path_buf()];
     let list =
-        |d: &Path, e: std::io::Error| TreeError::failed(format!("cannot list {}", d.display()), e);
+        |d: &Path, e: std::io::Error| JobError::failed(format!("cannot list {}", d.display()), e);
     while let Some(d) = stack.pop() {
         for e in std::fs::read_dir(&d).map_err(|e| list(&d, e))? {
             let e = e.map_err(|e| list(&d, e))?;
@@ -557,9 +861,9 @@ fn files_below(root: &Path, notice: &mut dyn FnMut(Notice)) -> Result<Vec<PathBu
     Ok(out)
 }
 
-fn create_dir(d: &Path) -> Result<(), TreeError> {
+fn create_dir(d: &Path) -> Result<(), JobError> {
     std::fs::create_dir_all(d)
-        .map_err(|e| TreeError::failed(format!("cannot create {}", d.display()), e))
+        .map_err(|e| JobError::failed(format!("cannot create {}", d.display()), e))
 }
 
 /// The new tree of `--out-dir DIR`, staged beside DIR under a temporary name: each changed
@@ -580,7 +884,7 @@ impl Staging {
         out_dir: &Path,
         parent: &Path,
         notice: &mut dyn FnMut(Notice),
-    ) -> Result<Staging, TreeError> {
+    ) -> Result<Staging, JobError> {
         for p in crate::output_guard::remove_stale_temporaries(out_dir) {
             notice(Notice::Note(format!(
                 "removed {} (left by a run that was killed)",
@@ -605,9 +909,9 @@ impl Staging {
     }
 
     /// Writes the new bytes of `file` (canonical, below `canon_root`).
-    pub fn put(&self, canon_root: &Path, file: &Path, bytes: &[u8]) -> Result<(), TreeError> {
+    pub fn put(&self, canon_root: &Path, file: &Path, bytes: &[u8]) -> Result<(), JobError> {
         let rel = file.strip_prefix(canon_root).map_err(|e| {
-            TreeError::failed(
+            JobError::failed(
                 format!("{} is not below {}", file.display(), canon_root.display()),
                 e,
             )
@@ -617,7 +921,7 @@ impl Staging {
             create_dir(d)?;
         }
         std::fs::write(&dest, bytes)
-            .map_err(|e| TreeError::failed(format!("cannot write {}", dest.display()), e))
+            .map_err(|e| JobError::failed(format!("cannot write {}", dest.display()), e))
     }
 
     /// Copies every file of the input tree not in `changed` and renames the tree to `out_dir`;
@@ -628,7 +932,7 @@ impl Staging {
         out_dir: &Path,
         changed: &HashSet<PathBuf>,
         notice: &mut dyn FnMut(Notice),
-    ) -> Result<(), TreeError> {
+    ) -> Result<(), JobError> {
         for f in files_below(canon_root, notice)? {
             if changed.contains(&f) {
                 continue;
@@ -641,15 +945,15 @@ impl Staging {
                 create_dir(d)?;
             }
             std::fs::copy(&f, &dest)
-                .map_err(|e| TreeError::failed(format!("cannot write {}", dest.display()), e))?;
+                .map_err(|e| JobError::failed(format!("cannot write {}", dest.display()), e))?;
         }
         if out_dir.exists() {
             std::fs::remove_dir(out_dir).map_err(|e| {
-                TreeError::failed(format!("cannot replace {}", out_dir.display()), e)
+                JobError::failed(format!("cannot replace {}", out_dir.display()), e)
             })?;
         }
         std::fs::rename(&self.tmp, out_dir)
-            .map_err(|e| TreeError::failed(format!("cannot write {}", out_dir.display()), e))?;
+            .map_err(|e| JobError::failed(format!("cannot write {}", out_dir.display()), e))?;
         self.finished = true;
         Ok(())
     }
@@ -667,7 +971,7 @@ impl Drop for Staging {
 /// (refused before anything is written when a `.bak` exists: a second run would correct twice).
 /// All `.bak` files and modules are written as one ([`crate::fsutil::write_all_atomic`]), the
 /// `.bak` files first.
-pub fn write_in_place(changed: &HashMap<PathBuf, Vec<u8>>) -> Result<(), TreeError> {
+pub fn write_in_place(changed: &HashMap<PathBuf, Vec<u8>>) -> Result<(), JobError> {
     let mut paths: Vec<&PathBuf> = changed.keys().collect();
     paths.sort();
     let baks: Vec<PathBuf> = paths
@@ -675,7 +979,7 @@ pub fn write_in_place(changed: &HashMap<PathBuf, Vec<u8>>) -> Result<(), TreeErr
         .map(|p| PathBuf::from(format!("{}.bak", p.display())))
         .collect();
     if let Some(b) = baks.iter().find(|b| b.exists()) {
-        return Err(TreeError::Refused(format!(
+        return Err(JobError::Refused(format!(
             "--in-place: {} exists (from an earlier --in-place run?); compensating a compensated module corrects it twice. Restore the originals from the .bak files, or remove them if the modules are the originals; nothing was written",
             b.display()
         )));
@@ -684,7 +988,7 @@ pub fn write_in_place(changed: &HashMap<PathBuf, Vec<u8>>) -> Result<(), TreeErr
         .iter()
         .map(|p| {
             std::fs::read(p)
-                .map_err(|e| TreeError::failed(format!("cannot read {}", p.display()), e))
+                .map_err(|e| JobError::failed(format!("cannot read {}", p.display()), e))
         })
         .collect::<Result<_, _>>()?;
     let mut files: Vec<(&Path, &[u8])> = Vec::new();
@@ -695,7 +999,7 @@ pub fn write_in_place(changed: &HashMap<PathBuf, Vec<u8>>) -> Result<(), TreeErr
         files.push((p, &changed[*p]));
     }
     crate::fsutil::write_all_atomic(&files)
-        .map_err(|e| TreeError::failed("--in-place: cannot write the modules".into(), e))
+        .map_err(|e| JobError::failed("--in-place: cannot write the modules".into(), e))
 }
 
 #[cfg(test)]
@@ -787,7 +1091,7 @@ mod tests {
         let changed = HashMap::from([(a.clone(), b"A".to_vec()), (b.clone(), b"B".to_vec())]);
         let e = write_in_place(&changed).unwrap_err();
         assert!(
-            matches!(e, TreeError::Refused(ref m) if m.contains("b.mod.bak exists")),
+            matches!(e, JobError::Refused(ref m) if m.contains("b.mod.bak exists")),
             "{e}"
         );
         assert_eq!(std::fs::read(&a).unwrap(), b"a");
@@ -806,13 +1110,13 @@ mod tests {
         let canon = std::fs::canonicalize(&d).unwrap();
         let e = out_dir_parent(&d.join("out"), &canon).unwrap_err();
         assert!(
-            matches!(e, TreeError::Usage(ref m) if m.contains("lies inside the input tree")),
+            matches!(e, JobError::Usage(ref m) if m.contains("lies inside the input tree")),
             "{e}"
         );
         std::fs::write(d.join("f"), b"x").unwrap();
         let e = out_dir_parent(&d, Path::new("/nonexistent-root")).unwrap_err();
         assert!(
-            matches!(e, TreeError::Refused(ref m) if m.contains("not an empty folder")),
+            matches!(e, JobError::Refused(ref m) if m.contains("not an empty folder")),
             "{e}"
         );
         std::fs::remove_dir_all(&d).unwrap();
