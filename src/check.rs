@@ -17,15 +17,19 @@
 //! several tool/wobj pairs, invalid confdata; **warnings** — confdata that does not fit
 //! (a failure with `strict`), run-time-modified targets, placeholders, unused targets.
 
+use crate::backup::{self, CalibrationSpec};
+use crate::compensation::job::{JobError, Notice};
 use crate::compensation::program::{
     ExternalAxes, Frames, ProgramOptions, SingularityDistances, Status, TargetReport,
     connected_external_axes, resolve,
 };
-use crate::compensation::{Compensator, PoseError};
+use crate::compensation::{CompensationOptions, Compensator, PoseError, ProgramFrame};
 use crate::ik::{IkError, SingularityThresholds};
-use crate::kinematics::Pose;
+use crate::kinematics::{Model, Pose};
+use crate::model_file::CalibrationFile;
 use crate::rapid::Program;
 use serde::Serialize;
+use std::path::PathBuf;
 
 /// Settings of a check.
 #[derive(Debug, Clone)]
@@ -144,6 +148,186 @@ impl CheckReport {
         }
         s
     }
+}
+
+/// What to check: the programs, and the robot to check them on.
+pub struct CheckRequest<'a> {
+    /// Modules of one task, task folders or controller backups
+    /// ([`crate::backup::tasks_of_paths`]).
+    pub paths: &'a [PathBuf],
+    /// Further modules lent to every task (read, not checked).
+    pub with: &'a [PathBuf],
+    /// One nominal robot for every task (`--robot`, `--model`); `None`: each task's
+    /// calibration of `calibrations`.
+    pub nominal: Option<&'a Model>,
+    /// The calibrations (`--calibration [TASK=]FILE`), when `nominal` is `None`.
+    pub calibrations: &'a [CalibrationSpec],
+    /// The settings; its `base_frame` is replaced by a backup's when `base_frame_given` is
+    /// false, its `moving_base` is set per task.
+    pub options: CheckOptions,
+    /// The user gave `options.base_frame` (`--base-frame`).
+    pub base_frame_given: bool,
+    /// Take a backup's Absolute Accuracy signs as a note, not a failure.
+    pub ignore_absolute_accuracy: bool,
+    /// Check although the backup names another robot than the calibration's.
+    pub force_robot: bool,
+}
+
+/// The verdicts of one module, as [`check_tree`] hands them over.
+pub struct ModuleCheck<'a> {
+    /// The verdict of every robtarget.
+    pub report: &'a CheckReport,
+    /// Its counts.
+    pub summary: CheckSummary,
+    /// The robot checked on (a preset name, or the model's `robot`).
+    pub robot: &'a str,
+    /// It was checked with a calibration (the predicted errors are given).
+    pub calibrated: bool,
+}
+
+/// What a whole check found.
+pub struct CheckRun {
+    /// Counts over every module.
+    pub total: CheckSummary,
+    /// The robots checked on, in the order first used (consecutive repeats once).
+    pub robots: Vec<String>,
+    /// The backups' Absolute Accuracy refusals: failures of the verdict (compensating would
+    /// double the controller's own correction).
+    pub backup_failures: Vec<String>,
+}
+
+/// The compensator a check uses for `params` of `model`: the nominal robot's closed-form IK.
+fn checker(model: &Model, params: &[f64]) -> Result<Compensator, JobError> {
+    Compensator::new(
+        model,
+        params,
+        ProgramFrame::Base,
+        CompensationOptions::default(),
+    )
+    .map_err(|e| JobError::Failed {
+        what: "the robot model cannot be used for checking (it needs the closed-form ABB inverse)"
+            .into(),
+        source: e.into(),
+    })
+}
+
+/// Checks every module of every task of `req.paths` ([`check_program`], the task's other
+/// modules as context) and hands each module's verdicts to `module` as soon as they are
+/// made, so that a large backup's are not all held; notes go to `notice`. A task that moves
+/// no robot, or has no calibration, is a note and not checked.
+pub fn check_tree(
+    req: &CheckRequest,
+    notice: &mut dyn FnMut(Notice),
+    module: &mut dyn FnMut(ModuleCheck) -> Result<(), JobError>,
+) -> Result<CheckRun, JobError> {
+    let shared = match req.nominal {
+        Some(m) => Some((m.name.clone(), checker(m, &m.nominal)?)),
+        None => None,
+    };
+    let (tasks, backups) = backup::tasks_of_paths(req.paths)?;
+    backup::check_calibration_specs(&tasks, req.calibrations).map_err(JobError::Usage)?;
+    // What a backup says about the robot: another robot is an error; Absolute Accuracy is a
+    // failure of the verdict.
+    let mut backup_failures = Vec::new();
+    for b in &backups {
+        match backup::absolute_accuracy_verdict(b, req.ignore_absolute_accuracy) {
+            Ok(Some(n)) => notice(Notice::Note(n)),
+            Ok(None) => {}
+            Err(e) => backup_failures.push(e),
+        }
+    }
+    let mut loaded: Vec<Option<(String, Compensator)>> =
+        req.calibrations.iter().map(|_| None).collect();
+    let mut total = CheckSummary::default();
+    for task in &tasks {
+        let b = backup::backup_of(task, &backups);
+        let (robot, comp, calibrated) = match &shared {
+            Some((name, comp)) => {
+                if matches!(
+                    task.drive,
+                    Some(backup::TaskDrive::NotMotion { .. } | backup::TaskDrive::NoRobot { .. })
+                ) {
+                    notice(Notice::Note(format!(
+                        "task {}: it moves no robot: not checked",
+                        task.label()
+                    )));
+                    continue;
+                }
+                (name.clone(), comp, false)
+            }
+            None => {
+                let specs = req.calibrations;
+                let i = match backup::calibration_for(task, b, specs).map_err(JobError::Usage)? {
+                    Ok(i) => i,
+                    Err(why) => {
+                        notice(Notice::Note(format!(
+                            "task {}: {why}: not checked",
+                            task.label()
+                        )));
+                        continue;
+                    }
+                };
+                if loaded[i].is_none() {
+                    let cal = CalibrationFile::load(&specs[i].path)?;
+                    let c = checker(&cal.model, &cal.parameters)?;
+                    // Joint compliance: predicted errors with each tool's loaddata payload.
+                    let c = match &cal.compliance {
+                        Some(k) => c.with_compliance(k.clone()),
+                        None => c,
+                    };
+                    loaded[i] = Some((cal.model.name.clone(), c));
+                }
+                let (name, comp) = loaded[i].as_ref().expect("loaded above");
+                (name.clone(), comp, true)
+            }
+        };
+        let mut opts = req.options.clone();
+        if let Some(b) = b {
+            let placement = backup::task_placement(b, task, &robot, req.force_robot)
+                .map_err(JobError::Refused)?;
+            for n in &placement.notes {
+                notice(Notice::Note(n.clone()));
+            }
+            // A task of a backup has its robot's base frame (unless --base-frame is given).
+            if !req.base_frame_given
+                && let Some(base) = placement.base_frame
+            {
+                opts.base_frame = base;
+            }
+            opts.moving_base = placement.moving_base;
+        }
+        // One task: moves in any module reach targets declared in another.
+        let paths: Vec<PathBuf> = task.modules.iter().chain(req.with).cloned().collect();
+        let mut modules = crate::rapid::read_modules(&paths)?;
+        crate::rapid::task::link(&mut modules);
+        for k in 0..task.modules.len() {
+            // Frames are looked up in the module first, then the task's modules in order: the
+            // whole task as context finds the same (and copies nothing: a copy of the others
+            // per module was quadratic, 77 s for 1000 modules of 100 targets).
+            let r = check_program(&modules[k], &modules, comp, calibrated, &opts);
+            let s = r.summary();
+            total.targets += s.targets;
+            total.failed += s.failed;
+            total.warned += s.warned;
+            total.confdata_misfits += s.confdata_misfits;
+            module(ModuleCheck {
+                report: &r,
+                summary: s,
+                robot: &robot,
+                calibrated,
+            })?;
+        }
+    }
+    let mut robots: Vec<String> = match &shared {
+        Some((n, _)) => vec![n.clone()],
+        None => loaded.iter().flatten().map(|(n, _)| n.clone()).collect(),
+    };
+    robots.dedup();
+    Ok(CheckRun {
+        total,
+        robots,
+        backup_failures,
+    })
 }
 
 /// Checks every robtarget of `program` (tools and work objects from it or `context`) on

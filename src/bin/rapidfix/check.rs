@@ -1,12 +1,14 @@
 //! `rapidfix check`: the pre-deployment verdict on RAPID modules (see `rapidfix::check`).
 
 use crate::common::{emit, load_model};
+use crate::compensate::{job_error, print_notice};
 use anyhow::{Context, Result};
 use clap::{ArgGroup, Args};
-use rapidfix::check::{CheckOptions, CheckReport, CheckSummary, check_program};
-use rapidfix::compensation::{CompensationOptions, Compensator, ProgramFrame};
+use rapidfix::check::{
+    CheckOptions, CheckReport, CheckRequest, CheckSummary, ModuleCheck, check_tree,
+};
+use rapidfix::compensation::job::JobError;
 use rapidfix::ik::SingularityThresholds;
-use rapidfix::{model_file, rapid};
 use std::fmt::Write as _;
 use std::path::PathBuf;
 
@@ -87,154 +89,57 @@ pub fn run(a: &CheckArgs) -> Result<u8> {
     } else {
         None
     };
-    let checker = |model: &rapidfix::kinematics::Model, params: &[f64]| -> Result<Compensator> {
-        Compensator::new(
-            model,
-            params,
-            ProgramFrame::Base,
-            CompensationOptions::default(),
-        )
-        .context(
-            "the robot model cannot be used for checking (it needs the closed-form ABB inverse)",
-        )
+    let req = CheckRequest {
+        paths: &a.programs,
+        with: &a.with,
+        nominal: nominal.as_ref(),
+        calibrations: &a.calibration,
+        options: CheckOptions {
+            strict: a.strict,
+            singularity: a.singularity_margin,
+            external_axes: a.placement.external_axes(),
+            base_frame: a
+                .placement
+                .base_frame
+                .unwrap_or_else(rapidfix::kinematics::Pose::identity),
+            default_tool: a.tool.clone(),
+            default_wobj: a.wobj.clone(),
+            moving_base: None,
+        },
+        base_frame_given: a.placement.base_frame.is_some(),
+        ignore_absolute_accuracy: a.placement.ignore_absolute_accuracy,
+        force_robot: a.placement.force_robot,
     };
-    let shared = match &nominal {
-        Some(m) => Some((m.name.clone(), checker(m, &m.nominal)?)),
-        None => None,
-    };
-    let (tasks, backups) = rapidfix::backup::tasks_of_paths(&a.programs)?;
-    rapidfix::backup::check_calibration_specs(&tasks, &a.calibration)
-        .map_err(|e| anyhow::Error::new(crate::common::UsageError(e)))?;
-    // What a backup says about the robot: another robot is an error; Absolute Accuracy is a
-    // failure of the verdict (compensating would double the controller's own correction).
-    let mut backup_failures = Vec::new();
-    for b in &backups {
-        match rapidfix::backup::absolute_accuracy_verdict(b, a.placement.ignore_absolute_accuracy) {
-            Ok(Some(n)) => eprintln!("rapidfix: note: {n}"),
-            Ok(None) => {}
-            Err(e) => backup_failures.push(e),
-        }
-    }
-    let base = CheckOptions {
-        strict: a.strict,
-        singularity: a.singularity_margin,
-        external_axes: a.placement.external_axes(),
-        base_frame: a
-            .placement
-            .base_frame
-            .unwrap_or_else(rapidfix::kinematics::Pose::identity),
-        default_tool: a.tool.clone(),
-        default_wobj: a.wobj.clone(),
-        moving_base: None,
-    };
-    let mut loaded: Vec<Option<(String, Compensator)>> =
-        a.calibration.iter().map(|_| None).collect();
-    let mut total = CheckSummary::default();
-    for task in &tasks {
-        let b = rapidfix::backup::backup_of(task, &backups);
-        let (robot, comp, calibrated) = match &shared {
-            Some((name, comp)) => {
-                if matches!(
-                    task.drive,
-                    Some(
-                        rapidfix::backup::TaskDrive::NotMotion { .. }
-                            | rapidfix::backup::TaskDrive::NoRobot { .. }
-                    )
-                ) {
-                    eprintln!(
-                        "rapidfix: note: task {}: it moves no robot: not checked",
-                        task.label()
-                    );
-                    continue;
-                }
-                (name.clone(), comp, false)
-            }
-            None => {
-                let specs = &a.calibration;
-                let i = match rapidfix::backup::calibration_for(task, b, specs)
-                    .map_err(|e| anyhow::Error::new(crate::common::UsageError(e)))?
-                {
-                    Ok(i) => i,
-                    Err(why) => {
-                        eprintln!("rapidfix: note: task {}: {why}: not checked", task.label());
-                        continue;
-                    }
-                };
-                if loaded[i].is_none() {
-                    let cal = model_file::CalibrationFile::load(&specs[i].path)?;
-                    let c = checker(&cal.model, &cal.parameters)?;
-                    // Joint compliance: predicted errors with each tool's loaddata payload.
-                    let c = match &cal.compliance {
-                        Some(k) => c.with_compliance(k.clone()),
-                        None => c,
-                    };
-                    loaded[i] = Some((cal.model.name.clone(), c));
-                }
-                let (name, comp) = loaded[i].as_ref().expect("loaded above");
-                (name.clone(), comp, true)
-            }
+    // Printed module by module: a large backup's verdicts are not all held until the end
+    // (the summary line comes last).
+    let mut print = |m: ModuleCheck| -> Result<(), JobError> {
+        let mut text = String::new();
+        let written = if a.json {
+            json_lines(&mut text, m.report)
+        } else {
+            module_table(&mut text, m.report, &m.summary, m.robot, m.calibrated);
+            Ok(())
         };
-        let mut opts = base.clone();
-        if let Some(b) = b {
-            let placement =
-                rapidfix::backup::task_placement(b, task, &robot, a.placement.force_robot)
-                    .map_err(anyhow::Error::msg)?;
-            for n in &placement.notes {
-                eprintln!("rapidfix: note: {n}");
-            }
-            // A task of a backup has its robot's base frame (unless --base-frame is given).
-            if a.placement.base_frame.is_none()
-                && let Some(base) = placement.base_frame
-            {
-                opts.base_frame = base;
-            }
-            opts.moving_base = placement.moving_base;
-        }
-        // One task: moves in any module reach targets declared in another.
-        let paths: Vec<PathBuf> = task.modules.iter().chain(&a.with).cloned().collect();
-        let mut modules = rapid::read_modules(&paths)?;
-        rapid::task::link(&mut modules);
-        for k in 0..task.modules.len() {
-            // Frames are looked up in the module first, then the task's modules in order: the
-            // whole task as context finds the same (and copies nothing: a copy of the others
-            // per module was quadratic, 77 s for 1000 modules of 100 targets).
-            let r = check_program(&modules[k], &modules, comp, calibrated, &opts);
-            // Printed module by module: a large backup's verdicts are not all held until the
-            // end (the summary line comes last).
-            let s = r.summary();
-            total.targets += s.targets;
-            total.failed += s.failed;
-            total.warned += s.warned;
-            total.confdata_misfits += s.confdata_misfits;
-            let mut text = String::new();
-            if a.json {
-                json_lines(&mut text, &r)?;
-            } else {
-                module_table(&mut text, &r, &s, &robot, calibrated);
-            }
-            emit(&text)?;
-        }
-    }
-    let model_name = match &shared {
-        Some((n, _)) => n.clone(),
-        None => {
-            let mut names: Vec<String> = loaded.iter().flatten().map(|(n, _)| n.clone()).collect();
-            names.dedup();
-            names.join(", ")
-        }
+        written
+            .and_then(|()| emit(&text))
+            .map_err(|e| JobError::Failed {
+                what: "cannot print the verdicts".into(),
+                source: e.into(),
+            })
     };
+    let run = check_tree(&req, &mut print_notice, &mut print).map_err(job_error)?;
+    let total = run.total;
     let text = if a.json {
-        let summary =
-            serde_json::json!({"summary": total, "robot": model_name, "units": "mm, degrees"});
+        let summary = serde_json::json!({"summary": total, "robot": run.robots.join(", "), "units": "mm, degrees"});
         serde_json::to_string(&summary)? + "\n"
     } else {
         summary_line(&total)
     };
     emit(&text)?;
-    for f in &backup_failures {
+    for f in &run.backup_failures {
         eprintln!("rapidfix: {f}");
     }
-    Ok(if total.failed > 0 || !backup_failures.is_empty() {
+    Ok(if total.failed > 0 || !run.backup_failures.is_empty() {
         3
     } else {
         0
