@@ -100,13 +100,19 @@ fn lines(src: &[u8]) -> impl Iterator<Item = (usize, usize, usize)> + '_ {
 
 /// The first mark in `src` (anywhere, in case it was moved), if any.
 pub fn find(src: &[u8]) -> Option<Mark> {
-    // A mark is a comment line: skip the lines without `!` before decoding any text.
-    lines(src).find_map(|(a, b, _)| {
-        let bytes = &src[a..b];
-        if !bytes.contains(&b'!') {
+    // Every mark line holds `MIDDLE`: only the lines around its occurrences are read (one
+    // vectorised scan of the source instead of a walk over every line), in source order.
+    let mut after = 0;
+    memchr::memmem::find_iter(src, MIDDLE.as_bytes()).find_map(|at| {
+        if at < after {
             return None;
         }
-        Mark::parse(&String::from_utf8_lossy(bytes))
+        let start = memchr::memrchr(b'\n', &src[..at]).map_or(0, |i| i + 1);
+        let end = memchr::memchr(b'\n', &src[at..]).map_or(src.len(), |i| at + i);
+        after = end;
+        let line = &src[start..end];
+        let line = line.strip_suffix(b"\r").unwrap_or(line);
+        Mark::parse(&String::from_utf8_lossy(line))
     })
 }
 
@@ -188,5 +194,25 @@ mod tests {
         assert_eq!(odd.original, "a?b?c.mod");
         assert_eq!(Mark::parse(&odd.line()), Some(odd));
         assert_eq!(Mark::parse("! rapidfix is great"), None);
+    }
+
+    #[test]
+    fn a_mark_is_found_anywhere_after_lines_that_only_look_like_one() {
+        let m = mark();
+        let other = Mark::new(b"[]", "other.mod", b"");
+        let broken = m.line().replace(&m.original_sha256[..8], "zzzzzzzz");
+        for (ending, last) in [("\r\n", "\r\n"), ("\n", ""), ("\n", "\r")] {
+            // A decoy with the mark's words but a broken hash, then the real mark as the last
+            // line (with and without its line ending), then another mark.
+            let src = format!(
+                "MODULE m{ending}  ! {broken}{ending}  ! {MIDDLE}{MIDDLE}{ending}ENDMODULE{ending}  {}{last}",
+                m.line()
+            );
+            assert_eq!(find(src.as_bytes()), Some(m.clone()), "{src:?}");
+            let two = format!("{src}{ending}{}{ending}", other.line());
+            assert_eq!(find(two.as_bytes()), Some(m.clone()), "the first one");
+        }
+        assert_eq!(find(MIDDLE.as_bytes()), None);
+        assert_eq!(find(b""), None);
     }
 }
