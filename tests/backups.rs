@@ -382,3 +382,109 @@ fn a_backup_tree_compensates_with_a_simulated_irb120_and_never_half_writes() {
     ]);
     assert_eq!(c, 2, "{e}");
 }
+
+#[test]
+fn the_library_compensates_and_checks_a_backup_as_the_commands_do() {
+    use rapidfix::check::{CheckOptions, CheckRequest, check_tree};
+    use rapidfix::compensation::job::{Notice, Settings, TreeOutput, TreeRequest, compensate_tree};
+    let tmp = tempfile::tempdir().unwrap();
+    let cal = identity_calibration("irb120", tmp.path());
+    let specs = [backup::CalibrationSpec {
+        task: None,
+        path: cal.clone(),
+    }];
+    let root = dir("irb120_topsy_BACKUP_2024-08-08");
+    let settings = Settings {
+        mark: false,
+        ..Settings::default()
+    };
+    let out = tmp.path().join("out");
+    let mut notices = Vec::new();
+    let req = TreeRequest {
+        root: &root,
+        specs: &specs,
+        with: &[],
+        output: TreeOutput::OutDir(out.clone()),
+        dry_run: false,
+        allow_partial: false,
+        jobs: Some(2),
+        settings: &settings,
+    };
+    let run = compensate_tree(&req, &mut |n| notices.push(n)).expect("runs");
+    // MainModule line 18 (0.005° beyond axis 1) and Hanoi's Shaft1–3 (several tool/wobj
+    // pairs) fail: nothing is written without allow_partial.
+    assert_eq!(run.failed, 4);
+    assert!(!run.written && !out.exists());
+    assert_eq!(run.modules.len(), 3);
+    let main = run
+        .modules
+        .iter()
+        .find(|m| m.path.ends_with("MainModule.mod"))
+        .expect("MainModule");
+    assert!(
+        main.report.targets.iter().any(|t| t.line == 18
+            && t.reason
+                .as_deref()
+                .is_some_and(|r| r.contains("165.0052 deg"))),
+        "{:?}",
+        main.report.targets
+    );
+    assert!(
+        notices.iter().all(|n| matches!(n, Notice::Note(_))),
+        "{notices:?}"
+    );
+    // With allow_partial the tree is written, and an identity calibration changes no byte.
+    let req = TreeRequest {
+        allow_partial: true,
+        ..req
+    };
+    let run = compensate_tree(&req, &mut |_| {}).expect("runs");
+    assert!(run.written);
+    assert!(run.modules.iter().all(|m| !m.changed));
+    assert_eq!(common::tree(&out), common::tree(&root));
+    for m in &run.modules {
+        assert_eq!(
+            run.destination(m, &req.output),
+            Some(out.join(m.canon.strip_prefix(&run.canon_root).unwrap()))
+        );
+    }
+    // The check of both backups on the calibration's nominal robot: IRB 120's verdict per
+    // module, and the IRB 1200's Absolute Accuracy as a failure naming its evidence.
+    let nominal = rapidfix::robots::lookup("irb120").unwrap();
+    let paths = [root.clone(), dir("irb1200_samxl_grinding")];
+    let mut modules = 0;
+    let check = check_tree(
+        &CheckRequest {
+            paths: &paths,
+            with: &[],
+            nominal: Some(&nominal),
+            calibrations: &[],
+            options: CheckOptions::default(),
+            base_frame_given: false,
+            ignore_absolute_accuracy: false,
+            force_robot: true,
+        },
+        &mut |_| {},
+        &mut |m| {
+            modules += 1;
+            assert_eq!(m.robot, "irb120");
+            assert!(!m.calibrated);
+            Ok(())
+        },
+    )
+    .expect("checks");
+    // (The same counts as `rapidfix check BOTH --robot irb120 --force-robot` prints.)
+    assert_eq!(modules, 6, "3 + 3 modules");
+    assert_eq!(check.robots, ["irb120"]);
+    assert_eq!(
+        (check.total.targets, check.total.failed),
+        (79, 21),
+        "{:?}",
+        check.total
+    );
+    assert!(
+        matches!(check.backup_failures.as_slice(), [f] if f.contains("Absolute Accuracy") && f.contains("MOC.cfg:43")),
+        "{:?}",
+        check.backup_failures
+    );
+}
