@@ -340,7 +340,12 @@ pub fn check_program(
     calibrated: bool,
     opts: &CheckOptions,
 ) -> CheckReport {
-    let frames = Frames::new(program, context);
+    let frames = Frames::new(
+        program,
+        context,
+        opts.default_tool.as_deref(),
+        opts.default_wobj.as_deref(),
+    );
     let popts = ProgramOptions {
         default_tool: opts.default_tool.clone(),
         default_wobj: opts.default_wobj.clone(),

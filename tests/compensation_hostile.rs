@@ -209,3 +209,40 @@ fn confdata_that_does_not_fit_is_rewritten_with_a_warning() {
         t.warnings
     );
 }
+
+#[test]
+fn an_undeclared_tool_is_named_as_each_move_spells_it_whatever_the_threads() {
+    // Many targets, the same undeclared tool spelled two ways, and a declared one in mixed
+    // case: each failure names its own move's spelling, with 1 thread and with 4.
+    let mut decls = String::from(
+        "PERS tooldata tGrip:=[TRUE,[[0,0,100],[1,0,0,0]],[1,[0,0,50],[1,0,0,0],0,0,0]];\n",
+    );
+    let mut moves = String::new();
+    for i in 0..400 {
+        decls.push_str(&format!(
+            "CONST robtarget p{i}:=[[{},0,600],[0,0,1,0],[0,0,0,0],{EAX}];\n",
+            400 + i % 50
+        ));
+        let tool = ["tMissing", "TMISSING", "TGRIP"][i % 3];
+        moves.push_str(&format!("MoveL p{i}, v100, fine, {tool};\n"));
+    }
+    let prog = rapid::parse("m.mod", module(&decls, &moves).into_bytes()).unwrap();
+    let comp = compensator();
+    for threads in [1, 4] {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap();
+        let report = pool
+            .install(|| compensate_program(&prog, &[], &comp, None, &ProgramOptions::default()));
+        for (i, t) in report.targets.iter().enumerate() {
+            match i % 3 {
+                2 => assert_eq!(t.status, Status::Compensated, "{t:?}"),
+                k => failed_with(
+                    t,
+                    &format!("tool '{}' is not declared", ["tMissing", "TMISSING"][k]),
+                ),
+            }
+        }
+    }
+}

@@ -24,6 +24,7 @@ use crate::stats::ErrorStats;
 use nalgebra::Vector3;
 use rayon::prelude::*;
 use serde::Serialize;
+use std::sync::Arc;
 
 /// Settings of a program compensation.
 #[derive(Debug, Clone)]
@@ -416,57 +417,85 @@ fn resolve_wobj(name: Option<&str>, programs: &[&Program]) -> Result<Pose, Strin
     ))
 }
 
-/// Tool and work-object frames resolved once per name (case-insensitive, as RAPID).
+/// The tools and work objects of a program, looked up in `program` first, then in its
+/// context. Those the program's moves (and the defaults) name are resolved once, before the
+/// per-target work, into tables read without a lock (a shared cache behind a mutex made the
+/// threads take turns on it twice per target); a name that did not resolve is resolved again
+/// at each lookup, so its message names the spelling of that target's move, whatever the
+/// order in which the threads met the names.
 pub(crate) struct Frames<'a> {
     pub(crate) programs: Vec<&'a Program>,
-    tools: std::sync::Mutex<Vec<(String, Result<Pose, String>)>>,
-    wobjs: std::sync::Mutex<Vec<(String, Result<Pose, String>)>>,
+    tools: Vec<(Arc<str>, Pose)>,
+    wobjs: Vec<(Arc<str>, Pose)>,
 }
 
-/// The cached frame of `name` (a program has a handful of tools and work objects: a linear
-/// scan without building a key), else `resolve` it once and remember it.
-fn cached(
-    cache: &std::sync::Mutex<Vec<(String, Result<Pose, String>)>>,
-    name: &str,
-    resolve: impl FnOnce() -> Result<Pose, String>,
-) -> Result<Pose, String> {
-    let find = |m: &[(String, Result<Pose, String>)]| {
-        m.iter()
-            .find(|(k, _)| k.eq_ignore_ascii_case(name))
-            .map(|(_, r)| r.clone())
-    };
-    if let Some(r) = cache.lock().ok().and_then(|m| find(&m)) {
-        return r;
-    }
-    let r = resolve();
-    if let Ok(mut m) = cache.lock()
-        && find(&m).is_none()
-    {
-        m.push((name.to_string(), r.clone()));
-    }
-    r
+/// The pose of `name` in `table` (a program has a handful of tools and work objects: a linear
+/// scan, names compared ignoring case as RAPID does).
+fn lookup(table: &[(Arc<str>, Pose)], name: &str) -> Option<Pose> {
+    table
+        .iter()
+        .find(|(k, _)| k.eq_ignore_ascii_case(name))
+        .map(|(_, p)| *p)
 }
 
 impl<'a> Frames<'a> {
-    /// Frames looked up in `program` first, then in `context`.
-    pub(crate) fn new(program: &'a Program, context: &'a [Program]) -> Frames<'a> {
+    /// Frames looked up in `program` first, then in `context`; the tools and work objects of
+    /// `program`'s moves, `default_tool` and `default_wobj` are resolved here.
+    pub(crate) fn new(
+        program: &'a Program,
+        context: &'a [Program],
+        default_tool: Option<&str>,
+        default_wobj: Option<&str>,
+    ) -> Frames<'a> {
         let mut programs: Vec<&Program> = vec![program];
         programs.extend(context.iter());
-        Frames {
+        let mut frames = Frames {
             programs,
-            tools: Default::default(),
-            wobjs: Default::default(),
+            tools: Vec::new(),
+            wobjs: Vec::new(),
+        };
+        let mut tool_names: Vec<Arc<str>> = default_tool.map(Arc::from).into_iter().collect();
+        let mut wobj_names: Vec<Arc<str>> = vec![Arc::from(default_wobj.unwrap_or("wobj0"))];
+        let add = |names: &mut Vec<Arc<str>>, n: &Arc<str>| {
+            if !names.iter().any(|k| k.eq_ignore_ascii_case(n)) {
+                names.push(n.clone());
+            }
+        };
+        for t in program.robtargets() {
+            for u in t.usages.iter().filter(|u| u.role.is_motion()) {
+                if let Some(n) = &u.tool {
+                    add(&mut tool_names, n);
+                }
+                if let Some(n) = &u.wobj {
+                    add(&mut wobj_names, n);
+                }
+            }
         }
+        for n in tool_names {
+            if let Ok(p) = resolve_tool(&n, &frames.programs) {
+                frames.tools.push((n, p));
+            }
+        }
+        for n in wobj_names {
+            if let Ok(p) = resolve_wobj(Some(&n), &frames.programs) {
+                frames.wobjs.push((n, p));
+            }
+        }
+        frames
     }
 
     fn tool(&self, name: &str) -> Result<Pose, String> {
-        cached(&self.tools, name, || resolve_tool(name, &self.programs))
+        match lookup(&self.tools, name) {
+            Some(p) => Ok(p),
+            None => resolve_tool(name, &self.programs),
+        }
     }
 
     fn wobj(&self, name: Option<&str>) -> Result<Pose, String> {
-        cached(&self.wobjs, name.unwrap_or("wobj0"), || {
-            resolve_wobj(name, &self.programs)
-        })
+        match lookup(&self.wobjs, name.unwrap_or("wobj0")) {
+            Some(p) => Ok(p),
+            None => resolve_wobj(name, &self.programs),
+        }
     }
 }
 
@@ -545,7 +574,12 @@ pub fn compensate_program(
     uncertainty: Option<&Uncertainty>,
     opts: &ProgramOptions,
 ) -> ProgramReport {
-    let frames = Frames::new(program, context);
+    let frames = Frames::new(
+        program,
+        context,
+        opts.default_tool.as_deref(),
+        opts.default_wobj.as_deref(),
+    );
     let mut report = ProgramReport {
         file: program.file().to_string(),
         targets: Vec::new(),
@@ -1182,12 +1216,12 @@ impl ConfFitReport {
 /// ConfL\On / ConfJ\On demand? This is how a program is checked against the robot it was
 /// written for (ABB's tool0 convention, SPEC §2.2), before any calibration.
 pub fn confdata_fits(program: &Program, context: &[Program], comp: &Compensator) -> ConfFitReport {
-    let frames = Frames::new(program, context);
     // External axes do not change which confdata fits the robot's own joints.
     let opts = ProgramOptions {
         external_axes: ExternalAxes::FixedBase,
         ..ProgramOptions::default()
     };
+    let frames = Frames::new(program, context, None, None);
     let targets = program
         .robtargets()
         .iter()
