@@ -2,15 +2,12 @@
 //! calibration, verified, written as a module that differs only in the corrected numbers and
 //! the mark line (see `rapidfix::rapid::mark`).
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Result, bail};
 use clap::{Args, ValueEnum};
-use rapidfix::compensation::program::{
-    ProgramOptions, ProgramReport, Status, Summary, compensate_program,
-};
-use rapidfix::compensation::uncertainty::{Prior, Uncertainty};
-use rapidfix::compensation::{CompensationOptions, Compensator, ProgramFrame};
-use rapidfix::output_guard::{Kind as OutputKind, OutputGuard};
-use rapidfix::{fsutil, model_file, rapid};
+use rapidfix::compensation::job::{JobError, ModuleRequest, Notice, Settings, compensate_module};
+use rapidfix::compensation::program::{ProgramOptions, ProgramReport, Status, Summary};
+use rapidfix::compensation::uncertainty::Prior;
+use rapidfix::compensation::{CompensationOptions, ProgramFrame};
 use serde_json::{Value, json};
 use std::path::{Path, PathBuf};
 
@@ -149,45 +146,51 @@ fn iterations(s: &str) -> Result<usize, String> {
     }
 }
 
-fn default_output(input: &Path) -> PathBuf {
-    let stem = input
-        .file_stem()
-        .map(|s| s.to_string_lossy().into_owned())
-        .unwrap_or_else(|| "program".into());
-    let name = match input.extension() {
-        Some(ext) => format!("{stem}.compensated.{}", ext.to_string_lossy()),
-        None => format!("{stem}.compensated"),
-    };
-    input.with_file_name(name)
+/// The settings of the flags for `rapidfix::compensation::job`.
+pub(crate) fn settings(a: &CompensateArgs) -> Settings {
+    Settings {
+        frame: match a.frame {
+            FrameArg::Base => ProgramFrame::Base,
+            FrameArg::World => ProgramFrame::World,
+        },
+        options: CompensationOptions {
+            tol_mm: a.tol_mm,
+            tol_rad: a.tol_rad,
+            max_iterations: a.max_iterations,
+        },
+        prior: Prior {
+            length_mm: a.prior_length_mm,
+            angle_rad: a.prior_angle_rad,
+        },
+        program: ProgramOptions {
+            default_tool: a.tool.clone(),
+            default_wobj: a.wobj.clone(),
+            uncertainty_warn_mm: a.uncertainty_warn_mm,
+            external_axes: a.placement.external_axes(),
+            payload: a.payload,
+            ..Default::default()
+        },
+        base_frame: a.placement.base_frame,
+        ignore_absolute_accuracy: a.placement.ignore_absolute_accuracy,
+        force_robot: a.placement.force_robot,
+        mark: !a.no_mark,
+    }
 }
 
-/// What a controller backup says against compensating task `task` with a calibration of
-/// `robot` (refusals as errors, notes printed): the robot's base frame and whether it moves.
-/// With `absolute_accuracy` false the backup's Absolute Accuracy verdict is taken as given
-/// (a tree asks it once, not once per task).
-pub(crate) fn backup_verdict(
-    a: &CompensateArgs,
-    b: &rapidfix::backup::Backup,
-    task: &rapidfix::backup::Task,
-    robot: &str,
-    absolute_accuracy: bool,
-) -> Result<rapidfix::backup::TaskPlacement> {
-    let placement = if absolute_accuracy {
-        rapidfix::backup::check_calibration_fits(
-            b,
-            task,
-            robot,
-            a.placement.ignore_absolute_accuracy,
-            a.placement.force_robot,
-        )
-    } else {
-        rapidfix::backup::task_placement(b, task, robot, a.placement.force_robot)
+/// Prints a note or warning of a compensation run on stderr.
+pub(crate) fn print_notice(n: Notice) {
+    match n {
+        Notice::Note(n) => eprintln!("rapidfix: note: {n}"),
+        Notice::Warning(w) => eprintln!("rapidfix: warning: {w}"),
     }
-    .map_err(anyhow::Error::msg)?;
-    for n in &placement.notes {
-        eprintln!("rapidfix: note: {n}");
+}
+
+/// A compensation error for the command: a usage error exits 2.
+pub(crate) fn job_error(e: JobError) -> anyhow::Error {
+    match e {
+        JobError::Usage(m) => anyhow::Error::new(crate::common::UsageError(m)),
+        e => anyhow::Error::new(e),
     }
-    Ok(placement)
 }
 
 /// The calibration files of `--calibration` (./calibration.json when none is given).
@@ -209,104 +212,6 @@ pub(crate) fn calibration_specs(
     }])
 }
 
-/// The compensator and the uncertainty propagation of a calibration, with the flags' settings.
-pub(crate) fn compensator(
-    a: &CompensateArgs,
-    calibration: &model_file::CalibrationFile,
-    cal_path: &Path,
-) -> Result<(Compensator, Option<Uncertainty>)> {
-    let file = cal_path.display();
-    let model = &calibration.model;
-    let frame = match a.frame {
-        FrameArg::Base => ProgramFrame::Base,
-        FrameArg::World => ProgramFrame::World,
-    };
-    let comp = Compensator::new(
-        model,
-        &calibration.parameters,
-        frame,
-        CompensationOptions {
-            tol_mm: a.tol_mm,
-            tol_rad: a.tol_rad,
-            max_iterations: a.max_iterations,
-        },
-    )
-    .with_context(|| format!("{file}: the calibrated model cannot be used for compensation"))?;
-    // Joint compliance: the real robot deflects under each tool's payload.
-    let comp = match &calibration.compliance {
-        Some(c) => comp.with_compliance(c.clone()),
-        None => {
-            if a.payload.is_some() {
-                eprintln!(
-                    "rapidfix: warning: --payload has no effect: {file} has no joint compliance (calibrate with --compliance j2,j3)"
-                );
-            }
-            comp
-        }
-    };
-    let info = Some(calibration.information.clone());
-    let prior = Prior {
-        length_mm: a.prior_length_mm,
-        angle_rad: a.prior_angle_rad,
-    };
-    let uncertainty = match &info {
-        None => None,
-        Some(m) => Some(Uncertainty::from_information(model, m, &prior).with_context(|| {
-            format!(
-                "{file}: key 'information_matrix.matrix': not positive semi-definite (with the prior it has no covariance); re-run `rapidfix calibrate`, or check the file"
-            )
-        })?),
-    };
-    Ok((comp, uncertainty))
-}
-
-/// The per-target settings of the flags; `placement` is what a backup says about the task's
-/// robot (its base frame is used when `--base-frame` is not given).
-pub(crate) fn program_options(
-    a: &CompensateArgs,
-    placement: &rapidfix::backup::TaskPlacement,
-) -> ProgramOptions {
-    ProgramOptions {
-        default_tool: a.tool.clone(),
-        default_wobj: a.wobj.clone(),
-        uncertainty_warn_mm: a.uncertainty_warn_mm,
-        external_axes: a.placement.external_axes(),
-        base_frame: a
-            .placement
-            .base_frame
-            .or(placement.base_frame)
-            .unwrap_or_else(rapidfix::kinematics::Pose::identity),
-        payload: a.payload,
-        moving_base: placement.moving_base.clone(),
-        ..Default::default()
-    }
-}
-
-/// The rewritten module with the mark line when it changed (see `rapid::mark`), unless
-/// `--no-mark`.
-pub(crate) fn marked(
-    a: &CompensateArgs,
-    cal_path: &Path,
-    path: &Path,
-    program: &rapid::Program,
-    report: &ProgramReport,
-) -> Result<Vec<u8>> {
-    let mut bytes = program.rewrite(&report.edits)?;
-    if !a.no_mark && bytes != program.source() {
-        let cal_bytes = std::fs::read(cal_path)
-            .with_context(|| format!("cannot read {}", cal_path.display()))?;
-        let name = path
-            .file_name()
-            .map(|n| n.to_string_lossy().into_owned())
-            .unwrap_or_default();
-        let mark = rapid::mark::Mark::new(&cal_bytes, &name, program.source());
-        if let Some(m) = rapid::mark::insert(&bytes, &mark) {
-            bytes = m;
-        }
-    }
-    Ok(bytes)
-}
-
 /// Runs `rapidfix compensate`; returns the process exit code (0, or 3 when targets failed).
 pub fn run(a: &CompensateArgs) -> Result<u8> {
     if a.program.is_dir() {
@@ -318,174 +223,23 @@ pub fn run(a: &CompensateArgs) -> Result<u8> {
         );
     }
     let specs = calibration_specs(a)?;
-    // A module of a controller backup: its task says which calibration, and what the backup
-    // says about the robot comes first.
-    let backup = match rapidfix::backup::enclosing_backup(&a.program) {
-        Some(root) => Some(rapidfix::backup::read(&root)?),
-        None => None,
+    let settings = settings(a);
+    let req = ModuleRequest {
+        program: &a.program,
+        specs: &specs,
+        with: &a.with,
+        output: a.output.as_deref(),
+        in_place: a.in_place,
+        dry_run: a.dry_run,
+        allow_partial: a.allow_partial,
+        force: a.force,
+        report_dir: a.report.as_deref(),
+        jobs: a.jobs,
+        settings: &settings,
     };
-    let task = backup
-        .as_ref()
-        .and_then(|b| rapidfix::backup::task_of_file(b, &a.program));
-    let spec = match (&backup, task) {
-        (Some(b), Some(t)) => {
-            rapidfix::backup::check_calibration_specs(&b.tasks, &specs)
-                .map_err(|e| anyhow::Error::new(crate::common::UsageError(e)))?;
-            match rapidfix::backup::calibration_for(t, Some(b), &specs)
-                .map_err(|e| anyhow::Error::new(crate::common::UsageError(e)))?
-            {
-                Ok(i) => &specs[i],
-                Err(why) => bail!("{}: task {}: {why}", a.program.display(), t.label()),
-            }
-        }
-        _ => match specs.as_slice() {
-            [s] if s.task.is_none() => s,
-            [s] => crate::common::usage!(
-                "--calibration {}=…: a task is named only for modules of a controller backup (RAPID/TASKn/…); {} is not one: give --calibration FILE",
-                s.task.as_deref().unwrap_or(""),
-                a.program.display()
-            ),
-            _ => crate::common::usage!(
-                "{}: one module is compensated with one calibration: give --calibration once",
-                a.program.display()
-            ),
-        },
-    };
-    let cal_path = spec.path.clone();
-    let calibration = model_file::CalibrationFile::load(&cal_path)?;
-    let model = calibration.model.clone();
-    let placement = match (&backup, task) {
-        (Some(b), Some(t)) => backup_verdict(a, b, t, &model.name, true)?,
-        (Some(b), None) => {
-            // A HOME module, or one outside the task folders: the one robot's task.
-            let robot_tasks = b.robot_tasks();
-            match robot_tasks.as_slice() {
-                [t] => backup_verdict(a, b, t, &model.name, true)?,
-                _ => bail!(
-                    "{}: lies in backup {} but in none of its tasks, and the backup has {} robot tasks: which robot runs it is not known; compensate it outside the backup with --base-frame as needed",
-                    a.program.display(),
-                    b.root.display(),
-                    robot_tasks.len()
-                ),
-            }
-        }
-        (None, _) => rapidfix::backup::TaskPlacement::default(),
-    };
-
-    // Output path checks before any work.
-    let output = if a.in_place {
-        a.program.clone()
-    } else {
-        a.output
-            .clone()
-            .unwrap_or_else(|| default_output(&a.program))
-    };
-    let bak = PathBuf::from(format!("{}.bak", a.program.display()));
-    // A second --in-place run would replace the original in the .bak by the compensated
-    // module, and correct the targets twice.
-    if !a.dry_run && a.in_place && bak.exists() {
-        bail!(
-            "--in-place: {} exists (from an earlier --in-place run?); compensating a compensated module corrects it twice. Restore the original from the .bak, or remove the .bak if {} is the original",
-            bak.display(),
-            a.program.display()
-        );
-    }
-    let mut guard = OutputGuard::new(a.force);
-    guard.input("PROGRAM", &a.program);
-    guard.input("--calibration", &cal_path);
-    for w in &a.with {
-        guard.input("--with", w);
-    }
-    if !a.dry_run {
-        if a.in_place {
-            guard.in_place("--in-place", &a.program, OutputKind::Rapid);
-            guard.output("--in-place (.bak)", &bak, OutputKind::Rapid);
-        } else {
-            guard.output("-o", &output, OutputKind::Rapid);
-        }
-    }
-    if let Some(dir) = &a.report {
-        guard.output("--report", dir, OutputKind::Report);
-    }
-    crate::common::check_outputs(&guard)?;
-
-    // The module and the --with modules are one task: moves in any of them reach targets
-    // declared in another (through assignments and arrays of names too).
-    let first = rapid::read_module(&a.program)?;
-    if let Some(m) = rapid::mark::find(first.source()) {
-        bail!(
-            "{}: already compensated by rapidfix {} from \"{}\" (sha256 {}); compensating it again would correct the targets twice: compensate the original instead",
-            a.program.display(),
-            m.version,
-            m.original,
-            m.original_sha256
-        );
-    }
-    let mut modules = vec![first];
-    for w in &a.with {
-        modules.push(rapid::read_module(w)?);
-    }
-    rapid::task::link(&mut modules);
-    let program = modules.remove(0);
-    let context = modules;
-    let (comp, uncertainty) = compensator(a, &calibration, &cal_path)?;
-    let opts = program_options(a, &placement);
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(a.jobs.unwrap_or(0))
-        .build()
-        .context("cannot start the worker threads")?;
-    let report =
-        pool.install(|| compensate_program(&program, &context, &comp, uncertainty.as_ref(), &opts));
-    let summary = report.summary();
+    let run = compensate_module(&req, &mut print_notice).map_err(job_error)?;
+    let (report, summary, written) = (&run.report, &run.summary, &run.written);
     let failed = summary.failed > 0;
-
-    let mut written = None;
-    let mut new_output = false;
-    if !a.dry_run && (!failed || a.allow_partial) {
-        let bytes = marked(a, &cal_path, &a.program, &program, &report)?;
-        if a.in_place {
-            // The .bak and the module, both or neither.
-            fsutil::write_all_atomic(&[(&bak, program.source()), (&output, &bytes)]).with_context(
-                || format!("cannot write {} and {}", bak.display(), output.display()),
-            )?;
-        } else {
-            new_output = !output.exists();
-            fsutil::write_atomic(&output, &bytes)
-                .with_context(|| format!("cannot write {}", output.display()))?;
-        }
-        written = Some(output.clone());
-    }
-    if let Some(dir) = &a.report {
-        let doc = json!({
-            "program": a.program.display().to_string(),
-            "calibration": cal_path.display().to_string(),
-            "output": written.as_ref().map(|p| p.display().to_string()),
-            "units": "mm, degrees",
-            "summary": summary,
-            "warnings": report.warnings,
-            "targets": report.targets,
-        });
-        let json_bytes = (serde_json::to_string_pretty(&doc)? + "\n").into_bytes();
-        let (program, calibration) = (
-            a.program.display().to_string(),
-            cal_path.display().to_string(),
-        );
-        let output = written.as_ref().map(|p| p.display().to_string());
-        let input = rapidfix::report::compensation::CompensationInput {
-            report: &report,
-            program: &program,
-            calibration: &calibration,
-            output: output.as_deref(),
-            report_json: &json_bytes,
-        };
-        if let Err(e) = rapidfix::report::compensation::compensation_report(&input).write(dir) {
-            // No partial output: a module this run created goes with the failed report.
-            if new_output && let Some(p) = &written {
-                let _ = std::fs::remove_file(p);
-            }
-            return Err(anyhow::Error::new(e).context("--report"));
-        }
-    }
     let mut out = String::new();
     if a.json {
         let failures: Vec<Value> = report
@@ -504,8 +258,8 @@ pub fn run(a: &CompensateArgs) -> Result<u8> {
     } else {
         print_text(
             &mut out,
-            &report,
-            &summary,
+            report,
+            summary,
             &a.program,
             written.as_deref(),
             a.dry_run,
@@ -516,7 +270,7 @@ pub fn run(a: &CompensateArgs) -> Result<u8> {
     // The command ends here and the process with it: freeing the parsed modules and the
     // per-target report (several small allocations per target) would only cost time, 5 % of
     // the command on a 20,000-target module (callgrind).
-    std::mem::forget((program, context, report));
+    std::mem::forget(run);
     Ok(if failed && !a.allow_partial { 3 } else { 0 })
 }
 
