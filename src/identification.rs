@@ -618,7 +618,38 @@ impl PoseProblem<'_> {
             res.0.reserve(m);
             res.1 = self.orientation.map(|_| Vec::with_capacity(m));
         }
+        // Unweighted positions of one reflector: the chain's columns in the end frame (one
+        // backward sweep, [`PreparedChain::end_frame_position_jacobian`]) with the residual
+        // rotated into it: JᵀJ, Jᵀb and R of the rows are those of the device frame (each
+        // pose's three rows are rotated by one orthogonal matrix).
+        let end_frame = self.sigma.is_none()
+            && self.orientation.is_none()
+            && self.tools.is_none()
+            && self.compliance.is_none();
         for i in rows {
+            if end_frame {
+                row.clear();
+                row.resize(3 * nt, 0.0);
+                let chain = ev.chain(i).end_frame_position_jacobian(
+                    &self.joints[i],
+                    ev.row_sin_cos(i),
+                    &mut row,
+                    nt,
+                );
+                let pose = self.pre.compose(&chain);
+                let r = self.measured[i] - pose.t;
+                let re = pose.r.transpose() * r;
+                for k in 0..3 {
+                    for (c, &p) in free.iter().enumerate() {
+                        line[c] = row[k * nt + p];
+                    }
+                    f(&line, re[k]);
+                }
+                if let Some(res) = res.as_deref_mut() {
+                    res.0.push(r);
+                }
+                continue;
+            }
             let pose = ev.row_jacobian(i, orient, &mut row);
             let w = self.weight(i);
             let r = self.measured[i] - pose.t;
@@ -847,7 +878,12 @@ impl NullProjection {
         // A column that is rounding noise (a parameter without effect) looks like a full
         // direction once scaled to unit norm: null when its norm is below tol × the largest.
         let max_norm = scale.iter().fold(0.0f64, |a, &s| a.max(1.0 / s));
-        let null_col: Vec<bool> = scale.iter().map(|&s| 1.0 / s < tol * max_norm).collect();
+        // (An exactly zero column, e.g. theta6's in the end frame, has scale 1: null too.)
+        let null_col: Vec<bool> = scale
+            .iter()
+            .enumerate()
+            .map(|(c, &s)| 1.0 / s < tol * max_norm || r.column(c).iter().all(|&v| v == 0.0))
+            .collect();
         let mut rz = r.clone();
         for (c, &z) in null_col.iter().enumerate() {
             if z {

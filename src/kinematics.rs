@@ -876,6 +876,80 @@ impl PreparedChain {
     }
 }
 
+impl PreparedChain {
+    /// The position Jacobian of `FK(q)` **in the end frame** (`Rᵀ·∂p/∂params`, `R` the end's
+    /// orientation) added into `out` (3 rows of length `stride ≥ n`, row-major, zeroed by the
+    /// caller), and `FK(q)`, by one backward sweep over the ops: `S_k = O_k ⋯ O_N`, a
+    /// translation's column is row `a` of `S_k`'s rotation, a rotation's is
+    /// `S_{k+1}.Rᵀ·(e_a × S_{k+1}.t)`. No frames are stored. Equal to [`PreparedChain::jacobian_into`]
+    /// rotated by `Rᵀ`, to rounding. `qsc` as in [`PreparedChain::fk_from_table`].
+    pub fn end_frame_position_jacobian(
+        &self,
+        q: &[f64],
+        qsc: Option<&JointSinCos>,
+        out: &mut [f64],
+        stride: usize,
+    ) -> Pose {
+        let n = stride;
+        assert!(out.len() >= 3 * n);
+        // Rows of S.R and S.t.
+        let mut m = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
+        let mut t = [0.0f64; 3];
+        for op in self.ops.iter().rev() {
+            let c = op.param;
+            let a = op.kind.axis() as usize;
+            if op.kind.is_rotation() {
+                // The column, before the rotation joins S: S.Rᵀ (e_a × S.t).
+                let u = match a {
+                    0 => [0.0, -t[2], t[1]],
+                    1 => [t[2], 0.0, -t[0]],
+                    _ => [-t[1], t[0], 0.0],
+                };
+                for j in 0..3 {
+                    out[j * n + c] += u[0] * m[0][j] + u[1] * m[1][j] + u[2] * m[2][j];
+                }
+                let (sn, cs) = match op.joint {
+                    Some(j) => match qsc {
+                        Some(tab) if j < 6 => {
+                            let (sq, cq) = tab[j];
+                            let (sp, cp) = op.sin_cos;
+                            (sp * cq + cp * sq, cp * cq - sp * sq)
+                        }
+                        _ => (op.value + q[j]).sin_cos(),
+                    },
+                    None => op.sin_cos,
+                };
+                // S ← Rot_a(θ)·S: rows (and components of t) b, d rotate.
+                let (b, d) = match a {
+                    0 => (1, 2),
+                    1 => (2, 0),
+                    _ => (0, 1),
+                };
+                let (rb, rd) = (m[b], m[d]);
+                for j in 0..3 {
+                    m[b][j] = cs * rb[j] - sn * rd[j];
+                    m[d][j] = sn * rb[j] + cs * rd[j];
+                }
+                let (tb, td) = (t[b], t[d]);
+                t[b] = cs * tb - sn * td;
+                t[d] = sn * tb + cs * td;
+            } else {
+                t[a] += match op.joint {
+                    Some(j) => op.value + q[j],
+                    None => op.value,
+                };
+                for j in 0..3 {
+                    out[j * n + c] += m[a][j];
+                }
+            }
+        }
+        Pose {
+            r: Matrix3::from_fn(|i, j| m[i][j]),
+            t: Vector3::new(t[0], t[1], t[2]),
+        }
+    }
+}
+
 /// Sines and cosines of one pose's six joint values, `(sin q_j, cos q_j)`.
 pub type JointSinCos = [(f64, f64); 6];
 
@@ -946,6 +1020,38 @@ mod tests {
             assert_eq!(pa, pb);
             assert_eq!(a, b);
             assert_eq!(a.len(), 6 * m.n_params());
+        }
+    }
+
+    #[test]
+    fn end_frame_jacobian_is_the_rotated_jacobian() {
+        let m = crate::robots::irb140();
+        let mut p = crate::simulation::table35_truth(&m);
+        p[0] += 12.0;
+        p[4] -= 0.2;
+        let chain = m.prepare(&p);
+        let n = m.n_params();
+        let mut scratch = JacobianScratch::default();
+        let joints = crate::simulation::Simulator::new(5).random_joints(&m, 40);
+        let tab = joint_sin_cos(&joints);
+        for (q, sc) in joints.iter().zip(&tab) {
+            for qsc in [None, Some(sc)] {
+                let mut a = vec![0.0; 3 * n];
+                let pa =
+                    chain.jacobian_into(&Pose::identity(), q, qsc, false, &mut a, n, &mut scratch);
+                let mut e = vec![0.0; 3 * n];
+                let pe = chain.end_frame_position_jacobian(q, qsc, &mut e, n);
+                assert!((pa.t - pe.t).norm() < 1e-9 && (pa.r - pe.r).norm() < 1e-12);
+                for c in 0..n {
+                    let col = pa.r * Vector3::new(e[c], e[n + c], e[2 * n + c]);
+                    let want = Vector3::new(a[c], a[n + c], a[2 * n + c]);
+                    // Columns up to ~1e3 (mm per rad): equal to rounding.
+                    assert!(
+                        (col - want).norm() < 1e-9,
+                        "column {c}: {col:?} vs {want:?}"
+                    );
+                }
+            }
         }
     }
 
