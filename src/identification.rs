@@ -1122,7 +1122,8 @@ impl StartSystem {
 /// common frame `B` (`pre`); fold `f` is the problem of the rows with `fold_of[i] != f` and
 /// the registration `regs[f]·B`. At `params`, each fold's Jacobian is the common one rotated
 /// by `regs[f]`: its `JᵀJ` (rotation-invariant) is the sum of the other folds' blocks, and its
-/// `Jᵀr = Σ J_Bᵀ·R_fᵀ·(m − regs[f]·p_B)` is accumulated for every fold in the same sweep. Each
+/// `Jᵀr = Σ J_Bᵀ·R_fᵀ·(m − regs[f]·p_B)` is accumulated for every fold in the same sweep (the
+/// columns in the end frame, as the normal-equation passes take them). Each
 /// fold's block is swept on its own (in parallel on rayon's pool) and the sums are taken in
 /// fold order: the numbers do not depend on the thread count. Agrees with each fold's own
 /// [`PoseProblem::normal_equations`] to rounding.
@@ -1149,7 +1150,7 @@ pub(crate) fn fold_normal_equations(
     let blocks: Vec<(DMatrix<f64>, Vec<DVector<f64>>)> = (0..k)
         .into_par_iter()
         .map(|f| {
-            let mut ev = problem.evaluator_with(params, Some(qsc));
+            let ev = problem.evaluator_with(params, Some(qsc));
             let mut row = Vec::with_capacity(3 * nt);
             let mut g = DMatrix::zeros(nf, nf);
             let mut jtb = vec![DVector::zeros(nf); k];
@@ -1157,10 +1158,22 @@ pub(crate) fn fold_normal_equations(
             let mut cols = 0;
             let mut u = vec![Vector3::zeros(); k];
             for i in (0..problem.joints.len()).filter(|&i| fold_of[i] == f) {
-                let pose = ev.row_jacobian(i, false, &mut row);
+                // The columns in the end frame (as `for_each_row_in`): the residuals rotated
+                // into it by the fold's registration and the end's orientation.
+                row.clear();
+                row.resize(3 * nt, 0.0);
+                let chain = ev.chain(i).end_frame_position_jacobian(
+                    &problem.joints[i],
+                    ev.row_sin_cos(i),
+                    &mut row,
+                    nt,
+                );
+                let pose = problem.pre.compose(&chain);
+                let back = pose.r.transpose();
                 for (h, uh) in u.iter_mut().enumerate() {
                     if h != f {
-                        *uh = rt[h] * (problem.measured[i] - regs[h].transform_point(&pose.t));
+                        *uh = back
+                            * (rt[h] * (problem.measured[i] - regs[h].transform_point(&pose.t)));
                     }
                 }
                 for (c, &p) in free.iter().enumerate() {
