@@ -26,7 +26,7 @@ use super::model::{
     Program, RobTarget, RuntimeChange, Scope, Storage, TargetRole, ToolData, Usage, WobjData,
     push_usage,
 };
-use super::parser::{Agg, AggBuf, Args, Item, Stmt, Stream, aggregate, arguments, statements};
+use super::parser::{Agg, AggBuf, Args, Cutter, Item, Stmt, Stream, aggregate, arguments};
 
 type Problem = (Span, SyntaxProblem);
 
@@ -60,24 +60,66 @@ fn build_within(file: &str, src: Vec<u8>, limit: usize) -> (Program, Vec<RapidEr
     // The builder borrows names from `src`: it is done before `src` moves.
     let found = {
         let mut b = Builder::default();
-        let (stream, bracket) = Stream::new(&src, &mut lexer, |t| {
-            lines.add_token(&src, t);
-            if t.kind == TokenKind::Comment && t.span.slice(&src).windows(2).any(|w| w == b"[[") {
-                comments.push(t.span);
+        // At most this many robtarget literals: reserving avoids regrowing
+        // (and copying) the large `RobTarget`s.
+        b.found
+            .robtargets
+            .reserve(src.iter().filter(|&&c| c == b'[').count() / 5);
+        // One statement at a time (or a few: what lies between two top-level
+        // `;`): no token stream of the whole file is kept. Declarations are
+        // read at once; the other statements (moves, assignments) are kept as
+        // byte ranges and read again once every declaration is known.
+        let mut stream = Stream::empty(&src);
+        let mut cutter = Cutter::default();
+        let mut stmts = Vec::new();
+        let mut has_endmodule = false;
+        let mut unbalanced = false;
+        for t in &mut lexer {
+            if t.kind.is_trivia() {
+                lines.add_token(&src, t);
+                if t.kind == TokenKind::Comment && t.span.slice(&src).windows(2).any(|w| w == b"[[")
+                {
+                    comments.push(t.span);
+                }
+                continue;
             }
-        });
+            if t.kind == TokenKind::Ident && t.span.slice(&src).eq_ignore_ascii_case(b"endmodule") {
+                has_endmodule = true;
+            }
+            if unbalanced {
+                continue;
+            }
+            stream.push(t);
+            if stream.has_bracket_problem() {
+                unbalanced = true;
+                continue;
+            }
+            if t.kind == TokenKind::Op && t.span.slice(&src) == b";" && stream.open_brackets() == 0
+            {
+                cutter.cut(&stream, false, &mut stmts);
+                b.read_statements(&stream, &mut stmts, &lines);
+                if cutter.done(&stream) {
+                    stream.clear();
+                    cutter.restart();
+                }
+            }
+        }
         problems.append(&mut lexer.problems);
-        // `ENDMODULE` is usually the last significant token: look from the end.
-        b.found.has_endmodule = (0..stream.len())
-            .rev()
-            .any(|i| stream.is_kw(i, "endmodule"));
-        match bracket {
-            Some(p) => problems.push(p),
+        match stream.finish() {
+            Some(p) => {
+                // After an unbalanced bracket the statements are unknown: no model.
+                problems.push(p);
+                b.found = Found::default();
+            }
             None => {
-                b.run(&stream, &lines);
+                cutter.cut(&stream, true, &mut stmts);
+                b.read_statements(&stream, &mut stmts, &lines);
+                drop(stream);
+                b.read_deferred(&src, &lines);
                 problems.append(&mut b.problems);
             }
         }
+        b.found.has_endmodule = has_endmodule;
         b.found
     };
     let mut found = found;
@@ -179,6 +221,24 @@ struct Builder<'a> {
     /// Texts of usages (instruction, tool, work object, function) by their source bytes: one
     /// shared allocation per distinct text.
     texts: HashMap<&'a [u8], Arc<str>, BuildHasherDefault<Fnv>>,
+    /// The statements that are not declarations, read once all declarations are known.
+    deferred: Vec<Deferred>,
+    /// Routines of the deferred statements.
+    routines: Vec<std::rc::Rc<str>>,
+}
+
+/// [`Deferred::routine`] of a statement at module level.
+const NO_ROUTINE: u32 = u32::MAX;
+
+/// A statement kept to be read after the declarations: its bytes, from its first
+/// significant token to the end of its last.
+struct Deferred {
+    start: u32,
+    end: u32,
+    /// Index into [`Builder::routines`], or [`NO_ROUTINE`].
+    routine: u32,
+    /// The significant token before the statement is a `.`.
+    after_dot: bool,
 }
 
 /// Configuration monitoring switches read so far in one routine (source order).
@@ -508,17 +568,14 @@ impl<'a> Builder<'a> {
         t
     }
 
-    fn run(&mut self, s: &Stream<'a>, lines: &LineIndex) {
-        // At most this many robtarget literals: reserving avoids regrowing
-        // (and copying) the large `RobTarget`s.
-        self.found.robtargets.reserve(s.square_opens() / 5);
-        let stmts = statements(s);
-        let mut is_decl = vec![false; stmts.len()];
-        for (k, st) in stmts.iter().enumerate() {
+    /// Reads the statements `stmts` of `s` (and empties `stmts`): module headers and
+    /// declarations now, every other statement (module headers too) later, in
+    /// [`Builder::read_deferred`].
+    fn read_statements(&mut self, s: &Stream<'a>, stmts: &mut Vec<Stmt>, lines: &LineIndex) {
+        for st in stmts.drain(..) {
             if s.is_kw(st.start, "module") {
-                self.module_header(s, st, lines);
-            } else if let Some((decl, name_at, init)) = self.declaration(s, st, lines) {
-                is_decl[k] = true;
+                self.module_header(s, &st, lines);
+            } else if let Some((decl, name_at, init)) = self.declaration(s, &st, lines) {
                 let idx = self.found.decls.len();
                 self.names.insert(s.text(name_at), idx);
                 self.found.decls.push(decl);
@@ -534,33 +591,76 @@ impl<'a> Builder<'a> {
                 if let Some((a, b)) = init {
                     self.declaration_literals(s, lines, idx, a, b);
                 }
-            }
-        }
-        for (k, st) in stmts.iter().enumerate() {
-            if is_decl[k] {
                 continue;
             }
-            self.count_references(s, st);
-            // A compact IF (`IF cond MoveL p, v100, fine, tool0;`) carries its instruction
-            // after the condition: handle it from the first move-instruction name on.
-            let compact_if = if s.is_kw(st.start, "if") {
-                (st.start + 1..st.end)
-                    .find(|&i| {
-                        s.ident(i)
-                            .is_some_and(|n| instructions::layout(n).is_some())
-                    })
-                    .map(|i| Stmt {
-                        start: i,
-                        end: st.end,
-                        routine: st.routine.clone(),
-                    })
-            } else {
-                None
+            let routine = match &st.routine {
+                None => NO_ROUTINE,
+                Some(r) => match self.routines.last() {
+                    Some(last) if std::rc::Rc::ptr_eq(last, r) => self.routines.len() as u32 - 1,
+                    _ => {
+                        self.routines.push(r.clone());
+                        self.routines.len() as u32 - 1
+                    }
+                },
             };
-            let consumed = self.instruction(s, compact_if.as_ref().unwrap_or(st), lines);
-            self.assignment(s, st, lines);
-            self.offsets(s, st, lines);
-            self.inline_literals(s, st, lines, &consumed);
+            let span = s.range_span(st.start, st.end);
+            // Sources are at most `u32::MAX` bytes (`build_within`).
+            self.deferred.push(Deferred {
+                start: span.start as u32,
+                end: span.end as u32,
+                routine,
+                after_dot: st.start > 0 && s.is_op(st.start - 1, b"."),
+            });
+        }
+    }
+
+    /// Reads the statements that are not declarations (instructions, assignments,
+    /// expressions), in source order, once every declaration is known: a move may
+    /// come before the declaration of its target.
+    fn read_deferred(&mut self, src: &'a [u8], lines: &LineIndex) {
+        let deferred = std::mem::take(&mut self.deferred);
+        let routines = std::mem::take(&mut self.routines);
+        let mut s = Stream::empty(src);
+        for d in &deferred {
+            s.clear();
+            let end = d.end as usize;
+            let mut lexer = Lexer::at(src, d.start as usize);
+            let mut next = None;
+            for t in &mut lexer {
+                if t.kind.is_trivia() {
+                    continue;
+                }
+                if t.span.start >= end {
+                    next = Some(t);
+                    break;
+                }
+                s.push(t);
+            }
+            let stmt_end = s.len();
+            // `Offs(`/`RelTool(` is read with its arguments, even when they begin
+            // the next statement (as reading the whole token stream did).
+            if let Some(t) = next
+                && t.kind == TokenKind::Op
+                && t.span.slice(src) == b"("
+                && s.ident(stmt_end.wrapping_sub(1)).is_some_and(|name| {
+                    name.eq_ignore_ascii_case(b"Offs") || name.eq_ignore_ascii_case(b"RelTool")
+                })
+            {
+                s.push(t);
+                while s.open_brackets() > 0 && !s.has_bracket_problem() {
+                    match lexer.next() {
+                        Some(t) if !t.kind.is_trivia() => s.push(t),
+                        Some(_) => {}
+                        None => break,
+                    }
+                }
+            }
+            let st = Stmt {
+                start: 0,
+                end: stmt_end,
+                routine: routines.get(d.routine as usize).cloned(),
+            };
+            self.statement(&s, &st, d.after_dot, lines);
         }
         for (d, rts) in self.rt_of.iter().enumerate() {
             for &r in rts {
@@ -576,6 +676,32 @@ impl<'a> Builder<'a> {
                 }
             }
         }
+    }
+
+    /// Reads one statement that is not a declaration; `after_dot`: the token before
+    /// it is a `.`.
+    fn statement(&mut self, s: &Stream<'a>, st: &Stmt, after_dot: bool, lines: &LineIndex) {
+        self.count_references(s, st, after_dot);
+        // A compact IF (`IF cond MoveL p, v100, fine, tool0;`) carries its instruction
+        // after the condition: handle it from the first move-instruction name on.
+        let compact_if = if s.is_kw(st.start, "if") {
+            (st.start + 1..st.end)
+                .find(|&i| {
+                    s.ident(i)
+                        .is_some_and(|n| instructions::layout(n).is_some())
+                })
+                .map(|i| Stmt {
+                    start: i,
+                    end: st.end,
+                    routine: st.routine.clone(),
+                })
+        } else {
+            None
+        };
+        let consumed = self.instruction(s, compact_if.as_ref().unwrap_or(st), lines);
+        self.assignment(s, st, lines);
+        self.offsets(s, st, lines);
+        self.inline_literals(s, st, lines, &consumed);
     }
 
     fn module_header(&mut self, s: &Stream<'a>, st: &Stmt, lines: &LineIndex) {
@@ -876,21 +1002,25 @@ impl<'a> Builder<'a> {
 
     /// Counts the references in a statement to declared names, and keeps
     /// what each name resolved to for the rest of the statement.
-    fn count_references(&mut self, s: &Stream<'a>, st: &Stmt) {
+    fn count_references(&mut self, s: &Stream<'a>, st: &Stmt, after_dot: bool) {
         self.statement_names.clear();
         let mut names = std::mem::take(&mut self.statement_names);
         names.start = st.start;
         for i in st.start..st.end {
-            let resolved =
-                if s.kind(i) == Some(TokenKind::Ident) && !s.is_op(i.wrapping_sub(1), b".") {
-                    let d = self.resolve(s, i, &st.routine);
-                    if let Some(d) = d {
-                        self.refs[d] += 1;
-                    }
-                    Some(d)
-                } else {
-                    None
-                };
+            let dot_before = if i == st.start {
+                after_dot
+            } else {
+                s.is_op(i - 1, b".")
+            };
+            let resolved = if s.kind(i) == Some(TokenKind::Ident) && !dot_before {
+                let d = self.resolve(s, i, &st.routine);
+                if let Some(d) = d {
+                    self.refs[d] += 1;
+                }
+                Some(d)
+            } else {
+                None
+            };
             names.resolved.push(resolved);
         }
         self.statement_names = names;

@@ -157,6 +157,15 @@ impl<'a> Lexer<'a> {
             problems: Vec::new(),
         }
     }
+
+    /// A lexer starting at byte `pos` of `src`, which must be a token boundary
+    /// (it then gives the tokens lexing from the start gives from there on).
+    pub fn at(src: &'a [u8], pos: usize) -> Lexer<'a> {
+        Lexer {
+            pos,
+            ..Lexer::new(src)
+        }
+    }
 }
 
 impl Iterator for Lexer<'_> {

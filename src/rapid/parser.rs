@@ -18,15 +18,16 @@ use super::lexer::{Span, Token, TokenKind, number_value};
 
 const NONE: u32 = u32::MAX;
 
-/// Significant (non-trivia) tokens with their bracket partners.
+/// Significant (non-trivia) tokens with their bracket partners: of a whole
+/// text ([`Stream::new`]), or of the statements being read, refilled token by
+/// token ([`Stream::push`], [`Stream::clear`]).
 pub(crate) struct Stream<'a> {
     pub src: &'a [u8],
     /// Kind and span of each significant token (kept apart: no padding).
     kinds: Vec<TokenKind>,
     spans: Spans,
     partner: Vec<u32>,
-    /// Number of `[` tokens.
-    square_opens: usize,
+    brackets: Brackets,
 }
 
 impl<'a> Stream<'a> {
@@ -39,47 +40,69 @@ impl<'a> Stream<'a> {
         tokens: impl IntoIterator<Item = Token>,
         mut trivia: impl FnMut(Token),
     ) -> (Stream<'a>, Option<(Span, SyntaxProblem)>) {
-        // Target-dense RAPID has up to ~0.45 significant tokens per byte
-        // (most files far fewer); reserving for 0.5 avoids regrowing.
-        let estimate = src.len() / 2 + 1;
-        let mut kinds = Vec::with_capacity(estimate);
-        let mut spans = Spans::with_capacity(src.len(), estimate);
-        let mut partner = Vec::with_capacity(estimate);
-        let mut brackets = Brackets::default();
+        let mut s = Stream::empty(src);
         for t in tokens {
             if t.kind.is_trivia() {
                 trivia(t);
                 continue;
             }
-            let i = kinds.len();
-            kinds.push(t.kind);
-            spans.push(t.span);
-            partner.push(NONE);
-            if t.kind == TokenKind::Op && t.span.len() == 1 {
-                let b = src.get(t.span.start).copied().unwrap_or(0);
-                brackets.punctuation(i, b, t.span, &mut partner);
-            }
+            s.push(t);
         }
-        let problem = brackets.finish();
-        (
-            Stream {
-                src,
-                kinds,
-                spans,
-                partner,
-                square_opens: brackets.square_opens,
-            },
-            problem,
-        )
+        let problem = s.finish();
+        (s, problem)
+    }
+
+    /// A stream of no tokens over `src`, to be filled with [`Stream::push`].
+    pub fn empty(src: &'a [u8]) -> Stream<'a> {
+        Stream {
+            src,
+            kinds: Vec::new(),
+            spans: Spans::new(src.len()),
+            partner: Vec::new(),
+            brackets: Brackets::default(),
+        }
+    }
+
+    /// Appends the significant token `t` (tokens come in source order) and
+    /// matches it if it is a bracket.
+    #[inline]
+    pub fn push(&mut self, t: Token) {
+        let i = self.kinds.len();
+        self.kinds.push(t.kind);
+        self.spans.push(t.span);
+        self.partner.push(NONE);
+        if t.kind == TokenKind::Op && t.span.len() == 1 {
+            let b = self.src.get(t.span.start).copied().unwrap_or(0);
+            self.brackets.punctuation(i, b, t.span, &mut self.partner);
+        }
+    }
+
+    /// Forgets the tokens and the open brackets (keeping the storage).
+    pub fn clear(&mut self) {
+        self.kinds.clear();
+        self.spans.clear();
+        self.partner.clear();
+        self.brackets.stack.clear();
+        self.brackets.problem = None;
+    }
+
+    /// Number of brackets open after the last token.
+    pub fn open_brackets(&self) -> usize {
+        self.brackets.stack.len()
+    }
+
+    /// True once a bracket problem was found (brackets after it stay unmatched).
+    pub fn has_bracket_problem(&self) -> bool {
+        self.brackets.problem.is_some()
+    }
+
+    /// The first bracket problem, counting brackets still open after the last token.
+    pub fn finish(&mut self) -> Option<(Span, SyntaxProblem)> {
+        self.brackets.finish()
     }
 
     pub fn len(&self) -> usize {
         self.kinds.len()
-    }
-
-    /// Number of `[` tokens (a robtarget literal has five of its own).
-    pub fn square_opens(&self) -> usize {
-        self.square_opens
     }
 
     pub fn span(&self, i: usize) -> Span {
@@ -201,11 +224,18 @@ enum Spans {
 }
 
 impl Spans {
-    fn with_capacity(src_len: usize, n: usize) -> Spans {
+    fn new(src_len: usize) -> Spans {
         if u32::try_from(src_len).is_ok() {
-            Spans::Narrow(Vec::with_capacity(n))
+            Spans::Narrow(Vec::new())
         } else {
-            Spans::Wide(Vec::with_capacity(n))
+            Spans::Wide(Vec::new())
+        }
+    }
+
+    fn clear(&mut self) {
+        match self {
+            Spans::Narrow(v) => v.clear(),
+            Spans::Wide(v) => v.clear(),
         }
     }
 
@@ -229,21 +259,17 @@ impl Spans {
 
 /// Bracket matching, fed the one-byte punctuation tokens in order. It
 /// stops at the first problem (a `;` inside open brackets is an unclosed
-/// bracket; brackets after a problem stay unmatched) and counts `[`.
+/// bracket; brackets after a problem stay unmatched).
 #[derive(Default)]
 struct Brackets {
     /// Open brackets: token index, span, byte.
     stack: Vec<(usize, Span, u8)>,
     problem: Option<(Span, SyntaxProblem)>,
-    square_opens: usize,
 }
 
 impl Brackets {
     /// Token `i` is the one-byte operator `b`.
     fn punctuation(&mut self, i: usize, b: u8, span: Span, partner: &mut [u32]) {
-        if b == b'[' {
-            self.square_opens += 1;
-        }
         if self.problem.is_some() {
             return;
         }
@@ -370,98 +396,172 @@ fn cut_of(ident: &[u8]) -> Option<Cut> {
     }
 }
 
-/// Cuts the stream into statements.
-pub(crate) fn statements(s: &Stream) -> Vec<Stmt> {
-    let mut out = Vec::new();
-    let mut routine: Option<Rc<str>> = None;
-    let mut start = 0;
-    let mut i = 0;
-    let n = s.len();
-    let push = |out: &mut Vec<Stmt>, a: usize, b: usize, r: &Option<Rc<str>>| {
-        if b > a {
-            out.push(Stmt {
-                start: a,
-                end: b,
-                routine: r.clone(),
-            });
+/// `k` whole units (a token or a bracket group) from token `from`: the index
+/// after them, and whether the stream held all `k` (the index stops at its end).
+fn units(s: &Stream, from: usize, k: usize) -> (usize, bool) {
+    let mut e = from;
+    for _ in 0..k {
+        if e >= s.len() {
+            return (e, false);
         }
-    };
-    while i < n {
-        let cut = s.ident(i).and_then(cut_of);
-        if cut == Some(Cut::Separator) {
-            push(&mut out, start, i, &routine);
-            let mut e = i + 1;
-            if s.is_kw(i, "error") && s.is_op(e, b"(") {
-                e = s.skip(e);
+        e = s.skip(e);
+    }
+    (e, true)
+}
+
+/// Cuts a stream into statements, resumably: the stream may be handed over
+/// growing, cut after each top-level `;` (all brackets before it are matched),
+/// and cleared once every token of it is in a returned statement
+/// ([`Cutter::done`], then [`Cutter::restart`]). The statements are those the
+/// whole stream would be cut into: a block header whose end lies past the last
+/// token is not cut until more tokens (or the end) are there.
+#[derive(Default)]
+pub(crate) struct Cutter {
+    /// First token of the statement being read.
+    start: usize,
+    /// Next token to look at.
+    i: usize,
+    /// The routine being read.
+    routine: Option<Rc<str>>,
+}
+
+impl Cutter {
+    /// Cuts the tokens of `s` from where the last call stopped, appending the
+    /// complete statements to `out`. With `at_end`, `s` ends with the last
+    /// token of the text and what remains is the last statement.
+    pub fn cut(&mut self, s: &Stream, at_end: bool, out: &mut Vec<Stmt>) {
+        let push = |out: &mut Vec<Stmt>, a: usize, b: usize, r: &Option<Rc<str>>| {
+            if b > a {
+                out.push(Stmt {
+                    start: a,
+                    end: b,
+                    routine: r.clone(),
+                });
             }
-            if s.is_kw(i, "endproc")
-                || s.is_kw(i, "endfunc")
-                || s.is_kw(i, "endtrap")
-                || s.is_kw(i, "endmodule")
-            {
-                routine = None;
-            }
-            push(&mut out, i, e, &routine);
-            start = e;
-            i = e;
-            continue;
-        }
-        if cut == Some(Cut::Starter) {
-            // `LOCAL PROC`, `LOCAL FUNC`: keep the qualifier with the header.
-            let only_qualifier =
-                i == start + 1 && (s.is_kw(start, "local") || s.is_kw(start, "task"));
-            if !only_qualifier {
-                push(&mut out, start, i, &routine);
-                start = i;
-            }
-            // Header ends are counted in whole units (a token or a bracket
-            // group) so a statement never starts inside brackets.
-            let unit = |from: usize, n: usize| {
-                (0..n).fold(from, |e, _| if e < s.len() { s.skip(e) } else { e })
-            };
-            let header_end = if s.is_kw(i, "module") {
-                let mut e = unit(i, 2);
-                if s.is_op(e, b"(") {
-                    e = s.skip(e);
+        };
+        let n = s.len();
+        let (mut start, mut i) = (self.start, self.i);
+        while i < n {
+            let cut = s.ident(i).and_then(cut_of);
+            if cut == Some(Cut::Separator) {
+                let mut e = i + 1;
+                if s.is_kw(i, "error") {
+                    if e >= n && !at_end {
+                        break;
+                    }
+                    if s.is_op(e, b"(") {
+                        e = s.skip(e);
+                    }
                 }
-                Some(e)
-            } else if s.is_kw(i, "proc") || s.is_kw(i, "func") || s.is_kw(i, "trap") {
-                let name_at = if s.is_kw(i, "func") {
-                    unit(i, 2)
-                } else {
-                    i + 1
-                };
-                routine = s
-                    .ident(name_at)
-                    .map(|t| Rc::from(String::from_utf8_lossy(t).as_ref()));
-                let mut e = unit(name_at, 1);
-                if s.is_op(e, b"(") {
-                    e = s.skip(e);
+                push(out, start, i, &self.routine);
+                if s.is_kw(i, "endproc")
+                    || s.is_kw(i, "endfunc")
+                    || s.is_kw(i, "endtrap")
+                    || s.is_kw(i, "endmodule")
+                {
+                    self.routine = None;
                 }
-                Some(e)
-            } else if s.is_kw(i, "record") {
-                Some(unit(i, 2))
-            } else {
-                None
-            };
-            if let Some(e) = header_end {
-                push(&mut out, start, e, &routine);
+                push(out, i, e, &self.routine);
                 start = e;
                 i = e;
                 continue;
             }
-            i += 1;
-            continue;
+            if cut == Some(Cut::Starter) {
+                // `LOCAL PROC`, `LOCAL FUNC`: keep the qualifier with the header.
+                let only_qualifier =
+                    i == start + 1 && (s.is_kw(start, "local") || s.is_kw(start, "task"));
+                // Header ends are counted in whole units (a token or a bracket
+                // group) so a statement never starts inside brackets. `short`:
+                // a token past the end was needed.
+                let mut short = false;
+                let mut routine = None;
+                let header_end = if s.is_kw(i, "module") {
+                    let (mut e, all) = units(s, i, 2);
+                    short |= !all || e >= n;
+                    if s.is_op(e, b"(") {
+                        e = s.skip(e);
+                    }
+                    Some(e)
+                } else if s.is_kw(i, "proc") || s.is_kw(i, "func") || s.is_kw(i, "trap") {
+                    let name_at = if s.is_kw(i, "func") {
+                        let (e, all) = units(s, i, 2);
+                        short |= !all;
+                        e
+                    } else {
+                        i + 1
+                    };
+                    short |= name_at >= n;
+                    routine = Some(
+                        s.ident(name_at)
+                            .map(|t| Rc::from(String::from_utf8_lossy(t).as_ref())),
+                    );
+                    let (mut e, all) = units(s, name_at, 1);
+                    short |= !all || e >= n;
+                    if s.is_op(e, b"(") {
+                        e = s.skip(e);
+                    }
+                    Some(e)
+                } else if s.is_kw(i, "record") {
+                    let (e, all) = units(s, i, 2);
+                    short |= !all;
+                    Some(e)
+                } else {
+                    None
+                };
+                if short && !at_end {
+                    break;
+                }
+                if !only_qualifier {
+                    push(out, start, i, &self.routine);
+                    start = i;
+                }
+                if let Some(r) = routine {
+                    self.routine = r;
+                }
+                if let Some(e) = header_end {
+                    push(out, start, e, &self.routine);
+                    start = e;
+                    i = e;
+                    continue;
+                }
+                i += 1;
+                continue;
+            }
+            if s.is_op(i, b";") || s.is_op(i, b":") {
+                push(out, start, i + 1, &self.routine);
+                start = i + 1;
+                i += 1;
+                continue;
+            }
+            i = s.skip(i);
         }
-        if s.is_op(i, b";") || s.is_op(i, b":") {
-            push(&mut out, start, i + 1, &routine);
-            start = i + 1;
-            i += 1;
-            continue;
+        if at_end {
+            push(out, start, n.min(i.max(start)), &self.routine);
+            start = n;
+            i = i.max(n);
         }
-        i = s.skip(i);
+        self.start = start;
+        self.i = i;
     }
-    push(&mut out, start, n.min(i.max(start)), &routine);
+
+    /// True when every token of `s` is in a returned statement.
+    pub fn done(&self, s: &Stream) -> bool {
+        self.start == s.len() && self.i >= s.len()
+    }
+
+    /// Starts over at token 0 (after the stream was cleared); the routine
+    /// being read is kept.
+    pub fn restart(&mut self) {
+        self.start = 0;
+        self.i = 0;
+    }
+}
+
+/// Cuts a whole stream into statements.
+#[cfg(test)]
+pub(crate) fn statements(s: &Stream) -> Vec<Stmt> {
+    let mut out = Vec::new();
+    Cutter::default().cut(s, true, &mut out);
     out
 }
 
@@ -681,4 +781,131 @@ pub(crate) fn arguments(s: &Stream, a: usize, b: usize) -> Args {
         }
     }
     args
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rapid::lexer::Lexer;
+
+    /// (byte span, routine) of each statement.
+    type Cut = Vec<(Span, Option<String>)>;
+
+    fn whole(src: &[u8]) -> Option<Cut> {
+        let (s, problem) = Stream::new(src, Lexer::new(src), |_| {});
+        if problem.is_some() {
+            return None;
+        }
+        Some(
+            statements(&s)
+                .iter()
+                .map(|st| {
+                    (
+                        s.range_span(st.start, st.end),
+                        st.routine.as_deref().map(String::from),
+                    )
+                })
+                .collect(),
+        )
+    }
+
+    /// Cut as `extract` does: after each top-level `;`, clearing when all is cut.
+    fn chunked(src: &[u8]) -> Cut {
+        let mut s = Stream::empty(src);
+        let mut cutter = Cutter::default();
+        let mut out = Vec::new();
+        let mut stmts = Vec::new();
+        let mut take = |s: &Stream, stmts: &mut Vec<Stmt>| {
+            for st in stmts.drain(..) {
+                out.push((
+                    s.range_span(st.start, st.end),
+                    st.routine.as_deref().map(String::from),
+                ));
+            }
+        };
+        for t in Lexer::new(src) {
+            if t.kind.is_trivia() {
+                continue;
+            }
+            s.push(t);
+            if t.span.slice(src) == b";" && s.open_brackets() == 0 {
+                cutter.cut(&s, false, &mut stmts);
+                take(&s, &mut stmts);
+                if cutter.done(&s) {
+                    s.clear();
+                    cutter.restart();
+                }
+            }
+        }
+        cutter.cut(&s, true, &mut stmts);
+        take(&s, &mut stmts);
+        out
+    }
+
+    #[test]
+    fn cutting_statement_by_statement_is_cutting_the_whole_stream() {
+        let sources: [&[u8]; 8] = [
+            b"MODULE m(SYSMODULE)\r\n CONST robtarget p:=[[1,2,3],[1,0,0,0],[0,0,0,0],[9E9,9E9,9E9,9E9,9E9,9E9]];\r\n PROC main()\r\n MoveL p,v1000,z10,tool0;\r\n IF a THEN b; ELSE c; ENDIF\r\n ENDPROC\r\nENDMODULE\r\n",
+            b"PROC;(a) x; FUNC num;f(b) y; ENDFUNC",
+            b"MODULE;(x) a; MODULE ; b;",
+            b"ERROR;(1) a; ERROR ; (2); TRAP;t; RECORD ; r;",
+            b"LOCAL PROC p() a:=Offs; (q,1,2,3); ENDPROC TASK FUNC num f() RETURN 1; ENDFUNC",
+            b"a. IF b THEN; p.x; .FUNC; q",
+            b"FUNC",
+            b"x; PROC",
+        ];
+        for src in sources {
+            assert_eq!(
+                Some(chunked(src)),
+                whole(src),
+                "{}",
+                String::from_utf8_lossy(src)
+            );
+        }
+        // Random statement soups: every balanced one cuts the same both ways.
+        let words: [&str; 24] = [
+            "PROC",
+            "FUNC",
+            "TRAP",
+            "MODULE",
+            "RECORD",
+            "ERROR",
+            "ENDPROC",
+            "ENDMODULE",
+            "IF",
+            "THEN",
+            "LOCAL",
+            "TASK",
+            "num",
+            "p",
+            ";",
+            ";",
+            ":",
+            "(",
+            ")",
+            "[",
+            "]",
+            "1",
+            ",",
+            "Offs",
+        ];
+        let mut state = 0x2545_f491_4f6c_dd1du64;
+        let mut next = || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            state
+        };
+        let mut balanced = 0;
+        for _ in 0..20_000 {
+            let len = 1 + next() % 14;
+            let text: Vec<&str> = (0..len).map(|_| words[(next() % 24) as usize]).collect();
+            let src = text.join(" ");
+            if let Some(w) = whole(src.as_bytes()) {
+                balanced += 1;
+                assert_eq!(chunked(src.as_bytes()), w, "{src}");
+            }
+        }
+        assert!(balanced > 5_000, "{balanced}");
+    }
 }
