@@ -16,6 +16,7 @@
 
 use std::collections::HashMap;
 use std::hash::{BuildHasherDefault, Hash, Hasher};
+use std::ops::Range;
 use std::sync::{Arc, OnceLock};
 
 use super::error::{Location, RapidError, SyntaxProblem, decode_text};
@@ -207,12 +208,8 @@ struct Builder<'a> {
     aggs: AggBuf,
     /// Names of the statement being read, resolved once.
     statement_names: StatementNames,
-    /// declaration index → robtarget / jointtarget / tool / wobj indices.
-    rt_of: Vec<Vec<usize>>,
-    jt_of: Vec<Vec<usize>>,
-    tool_of: Vec<Vec<usize>>,
-    wobj_of: Vec<Vec<usize>>,
-    refs: Vec<usize>,
+    /// Per declaration: its literals and the references to it.
+    lits: Vec<Literals>,
     /// (declaration, element index) → its [`DataLink`] in `found.links`, for arrays
     /// initialised from names: a move to `Arr{3}` reaches the third name only.
     element_links: HashMap<(usize, Vec<usize>), usize>,
@@ -225,6 +222,36 @@ struct Builder<'a> {
     deferred: Vec<Deferred>,
     /// Routines of the deferred statements.
     routines: Vec<std::rc::Rc<str>>,
+}
+
+/// Which list of the model a declaration's literals go to.
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum List {
+    /// Robtargets: of a `robtarget` declaration, or embedded in a RECORD.
+    Rob,
+    Joint,
+    Tool,
+    Wobj,
+}
+
+impl List {
+    fn of(type_name: &str) -> List {
+        match type_name {
+            "jointtarget" => List::Joint,
+            "tooldata" => List::Tool,
+            "wobjdata" => List::Wobj,
+            _ => List::Rob,
+        }
+    }
+}
+
+/// The literals of one declaration: indices `start..end` into its [`List`] (they are
+/// pushed together, while the declaration is read), and the references to its name.
+struct Literals {
+    start: u32,
+    end: u32,
+    refs: u32,
+    list: List,
 }
 
 /// [`Deferred::routine`] of a statement at module level.
@@ -578,16 +605,20 @@ impl<'a> Builder<'a> {
             } else if let Some((decl, name_at, init)) = self.declaration(s, &st, lines) {
                 let idx = self.found.decls.len();
                 self.names.insert(s.text(name_at), idx);
+                let list = List::of(&decl.type_name);
+                let at = match list {
+                    List::Rob => self.found.robtargets.len(),
+                    List::Joint => self.found.jointtargets.len(),
+                    List::Tool => self.found.tools.len(),
+                    List::Wobj => self.found.wobjs.len(),
+                } as u32;
                 self.found.decls.push(decl);
-                for v in [
-                    &mut self.rt_of,
-                    &mut self.jt_of,
-                    &mut self.tool_of,
-                    &mut self.wobj_of,
-                ] {
-                    v.push(Vec::new());
-                }
-                self.refs.push(0);
+                self.lits.push(Literals {
+                    start: at,
+                    end: at,
+                    refs: 0,
+                    list,
+                });
                 if let Some((a, b)) = init {
                     self.declaration_literals(s, lines, idx, a, b);
                 }
@@ -662,18 +693,20 @@ impl<'a> Builder<'a> {
             };
             self.statement(&s, &st, d.after_dot, lines);
         }
-        for (d, rts) in self.rt_of.iter().enumerate() {
-            for &r in rts {
-                if let Some(t) = self.found.robtargets.get_mut(r) {
-                    t.references = self.refs[d];
+        for l in &self.lits {
+            let (range, refs) = (l.start as usize..l.end as usize, l.refs as usize);
+            match l.list {
+                List::Rob => {
+                    for t in &mut self.found.robtargets[range] {
+                        t.references = refs;
+                    }
                 }
-            }
-        }
-        for (d, jts) in self.jt_of.iter().enumerate() {
-            for &j in jts {
-                if let Some(t) = self.found.jointtargets.get_mut(j) {
-                    t.references = self.refs[d];
+                List::Joint => {
+                    for t in &mut self.found.jointtargets[range] {
+                        t.references = refs;
+                    }
                 }
+                List::Tool | List::Wobj => {}
             }
         }
     }
@@ -885,7 +918,7 @@ impl<'a> Builder<'a> {
             },
             "jointtarget" => {
                 if let Some((robax, extax)) = jointtarget_values(s.src, agg) {
-                    self.jt_of[d].push(self.found.jointtargets.len());
+                    self.lits[d].end = self.found.jointtargets.len() as u32 + 1;
                     self.found.jointtargets.push(JointTarget {
                         name: Some(name),
                         index,
@@ -901,13 +934,13 @@ impl<'a> Builder<'a> {
             }
             "tooldata" => {
                 if let Some(t) = tooldata(s.src, agg, name, index, d, line) {
-                    self.tool_of[d].push(self.found.tools.len());
+                    self.lits[d].end = self.found.tools.len() as u32 + 1;
                     self.found.tools.push(t);
                 }
             }
             "wobjdata" => {
                 if let Some(w) = wobjdata(s.src, agg, name, index, d, line) {
-                    self.wobj_of[d].push(self.found.wobjs.len());
+                    self.lits[d].end = self.found.wobjs.len() as u32 + 1;
                     self.found.wobjs.push(w);
                 }
             }
@@ -945,7 +978,7 @@ impl<'a> Builder<'a> {
         let (line, column) = lines.line_col(span.start);
         let idx = self.found.robtargets.len();
         if let Some(d) = declaration {
-            self.rt_of[d].push(idx);
+            self.lits[d].end = idx as u32 + 1;
         }
         self.found.robtargets.push(RobTarget {
             name,
@@ -1015,7 +1048,7 @@ impl<'a> Builder<'a> {
             let resolved = if s.kind(i) == Some(TokenKind::Ident) && !dot_before {
                 let d = self.resolve(s, i, &st.routine);
                 if let Some(d) = d {
-                    self.refs[d] += 1;
+                    self.lits[d].refs += 1;
                 }
                 Some(d)
             } else {
@@ -1091,26 +1124,35 @@ impl<'a> Builder<'a> {
         TargetRef::Other
     }
 
-    /// Target indices of a declaration selected by an index reference.
+    /// Indices into `list` of the literals of declaration `d` (none when they go to
+    /// another list).
+    fn literals(&self, d: usize, list: List) -> Range<usize> {
+        let l = &self.lits[d];
+        if l.list == list {
+            l.start as usize..l.end as usize
+        } else {
+            0..0
+        }
+    }
+
+    /// Target indices of a declaration (`range`) selected by an index reference.
     fn select<'s>(
         &'s self,
-        list: &[usize],
+        range: Range<usize>,
         index: &IndexRef,
         index_of: impl Fn(usize) -> Option<&'s [usize]>,
-    ) -> Vec<usize> {
+    ) -> Range<usize> {
         match index {
             // The elements of a declaration are listed in index order (lexicographic, as
             // the aggregate is walked): a binary search, not a scan per move.
             IndexRef::Literal(want) => {
                 let want = Some(want.as_slice());
-                let at = list.partition_point(|&i| index_of(i) < want);
-                list[at..]
-                    .iter()
-                    .copied()
-                    .take_while(|&i| index_of(i) == want)
-                    .collect()
+                let at = range.start
+                    + partition_point(range.len(), |k| index_of(range.start + k) < want);
+                let end = at + partition_point(range.end - at, |k| index_of(at + k) == want);
+                at..end
             }
-            _ => list.to_vec(),
+            _ => range,
         }
     }
 
@@ -1252,7 +1294,7 @@ impl<'a> Builder<'a> {
             && let TargetRef::Named { name_at, index } = self.target_ref(s, a, b)
             && let Some(d) = self.resolve(s, name_at, &st.routine)
         {
-            let sel = self.select(&self.tool_of[d], &index, |i| {
+            let sel = self.select(self.literals(d, List::Tool), &index, |i| {
                 self.found.tools[i].index.as_deref()
             });
             let u = usage(TargetRole::Tool, None, None);
@@ -1264,7 +1306,7 @@ impl<'a> Builder<'a> {
             && let TargetRef::Named { name_at, index } = self.target_ref(s, a, b)
             && let Some(d) = self.resolve(s, name_at, &st.routine)
         {
-            let sel = self.select(&self.wobj_of[d], &index, |i| {
+            let sel = self.select(self.literals(d, List::Wobj), &index, |i| {
                 self.found.wobjs[i].index.as_deref()
             });
             let u = Usage {
@@ -1343,22 +1385,24 @@ impl<'a> Builder<'a> {
     ) {
         match self.resolve(s, name_at, &st.routine) {
             Some(d) if self.found.decls[d].type_name == "jointtarget" => {
-                let sel = self.select(&self.jt_of[d], index, |i| {
+                let sel = self.select(self.literals(d, List::Joint), index, |i| {
                     self.found.jointtargets[i].index.as_deref()
                 });
-                if let Some((&last, rest)) = sel.split_last() {
-                    for &i in rest {
+                if !sel.is_empty() {
+                    let last = sel.end - 1;
+                    for i in sel.start..last {
                         push_usage(&mut self.found.jointtargets[i].usages, usage.clone());
                     }
                     push_usage(&mut self.found.jointtargets[last].usages, usage);
                 }
             }
             Some(d) => {
-                let sel = self.select(&self.rt_of[d], index, |i| {
+                let sel = self.select(self.literals(d, List::Rob), index, |i| {
                     self.found.robtargets[i].index.as_deref()
                 });
-                if let Some((&last, rest)) = sel.split_last() {
-                    for &i in rest {
+                if !sel.is_empty() {
+                    let last = sel.end - 1;
+                    for i in sel.start..last {
                         push_usage(&mut self.found.robtargets[i].usages, usage.clone());
                     }
                     push_usage(&mut self.found.robtargets[last].usages, usage);
@@ -1404,9 +1448,10 @@ impl<'a> Builder<'a> {
         if self.found.decls[d].type_name != "robtarget" {
             return;
         }
-        let sel = self.rt_of[d].clone();
-        if let Some((&last, rest)) = sel.split_last() {
-            for &i in rest {
+        let sel = self.literals(d, List::Rob);
+        if !sel.is_empty() {
+            let last = sel.end - 1;
+            for i in sel.start..last {
                 push_usage(&mut self.found.robtargets[i].usages, usage.clone());
             }
             push_usage(&mut self.found.robtargets[last].usages, usage);
@@ -1424,7 +1469,7 @@ impl<'a> Builder<'a> {
         change: RuntimeChange,
     ) {
         if let Some(d) = self.resolve(s, name_at, &st.routine) {
-            let sel = self.select(&self.rt_of[d], index, |i| {
+            let sel = self.select(self.literals(d, List::Rob), index, |i| {
                 self.found.robtargets[i].index.as_deref()
             });
             for i in sel {
@@ -1714,6 +1759,21 @@ fn commented_robtargets(src: &[u8], comments: &[Span]) -> Vec<Span> {
         }
     }
     out
+}
+
+/// The number of leading `k` in `0..n` for which `pred` holds (`pred` must be true on a
+/// prefix, false after it).
+fn partition_point(n: usize, pred: impl Fn(usize) -> bool) -> usize {
+    let (mut lo, mut hi) = (0, n);
+    while lo < hi {
+        let mid = lo + (hi - lo) / 2;
+        if pred(mid) {
+            lo = mid + 1;
+        } else {
+            hi = mid;
+        }
+    }
+    lo
 }
 
 /// True for a plain RAPID identifier (a letter, then letters, digits or `_`).
