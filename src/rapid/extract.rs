@@ -84,7 +84,10 @@ fn build_within(file: &str, src: Vec<u8>, limit: usize) -> (Program, Vec<RapidEr
                 }
                 continue;
             }
-            if t.kind == TokenKind::Ident && t.span.slice(&src).eq_ignore_ascii_case(b"endmodule") {
+            if t.kind == TokenKind::Ident
+                && t.span.len() == 9
+                && t.span.slice(&src).eq_ignore_ascii_case(b"endmodule")
+            {
                 has_endmodule = true;
             }
             if unbalanced {
@@ -95,7 +98,10 @@ fn build_within(file: &str, src: Vec<u8>, limit: usize) -> (Program, Vec<RapidEr
                 unbalanced = true;
                 continue;
             }
-            if t.kind == TokenKind::Op && t.span.slice(&src) == b";" && stream.open_brackets() == 0
+            if t.kind == TokenKind::Op
+                && t.span.len() == 1
+                && src[t.span.start] == b';'
+                && stream.open_brackets() == 0
             {
                 cutter.cut(&stream, false, &mut stmts);
                 b.read_statements(&stream, &mut stmts, &lines);
@@ -351,27 +357,61 @@ impl Eq for Caseless<'_> {}
 
 impl Hash for Caseless<'_> {
     fn hash<H: Hasher>(&self, state: &mut H) {
-        for b in self.0 {
-            state.write_u8(b.to_ascii_lowercase());
+        // Eight bytes at a time, each `| 0x20`: that folds ASCII case (and maps a few
+        // other bytes together), so names equal but for case hash alike.
+        const FOLD: u64 = 0x2020_2020_2020_2020;
+        let mut chunks = self.0.chunks_exact(8);
+        for c in &mut chunks {
+            let mut w = [0; 8];
+            w.copy_from_slice(c);
+            state.write_u64(u64::from_le_bytes(w) | FOLD);
         }
+        let rest = chunks.remainder();
+        let mut w = [0; 8];
+        w[..rest.len()].copy_from_slice(rest);
+        let pad = u64::MAX.checked_shl(8 * rest.len() as u32).unwrap_or(0);
+        state.write_u64((u64::from_le_bytes(w) | FOLD) & !pad);
     }
 }
 
-/// FNV-1a: fast for short names (std's SipHash guards against crafted keys,
-/// which a program's own identifiers are not).
+/// A fast hasher for names, eight bytes per step (a multiply-rotate in the manner
+/// of FxHash). std's SipHash guards against crafted keys, which a program's own
+/// identifiers are not.
+#[derive(Default)]
 pub(crate) struct Fnv(u64);
 
-impl Default for Fnv {
-    fn default() -> Fnv {
-        Fnv(0xcbf2_9ce4_8422_2325)
+impl Fnv {
+    fn add(&mut self, w: u64) {
+        self.0 = (self.0.rotate_left(5) ^ w).wrapping_mul(0x517c_c1b7_2722_0a95);
     }
 }
 
 impl Hasher for Fnv {
     fn write(&mut self, bytes: &[u8]) {
-        for &b in bytes {
-            self.0 = (self.0 ^ u64::from(b)).wrapping_mul(0x0000_0100_0000_01b3);
+        let mut chunks = bytes.chunks_exact(8);
+        for c in &mut chunks {
+            let mut w = [0; 8];
+            w.copy_from_slice(c);
+            self.add(u64::from_le_bytes(w));
         }
+        let rest = chunks.remainder();
+        if !rest.is_empty() {
+            let mut w = [0; 8];
+            w[..rest.len()].copy_from_slice(rest);
+            self.add(u64::from_le_bytes(w));
+        }
+    }
+
+    fn write_u8(&mut self, b: u8) {
+        self.add(u64::from(b));
+    }
+
+    fn write_u64(&mut self, w: u64) {
+        self.add(w);
+    }
+
+    fn write_usize(&mut self, n: usize) {
+        self.add(n as u64);
     }
 
     fn finish(&self) -> u64 {

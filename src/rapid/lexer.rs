@@ -92,6 +92,17 @@ pub struct Lexed {
     pub problems: Vec<(Span, SyntaxProblem)>,
 }
 
+/// Bytes that continue an identifier: `[A-Za-z0-9_]`.
+static IDENT_BYTE: [bool; 256] = {
+    let mut t = [false; 256];
+    let mut b = 0;
+    while b < 256 {
+        t[b] = (b as u8).is_ascii_alphanumeric() || b == b'_' as usize;
+        b += 1;
+    }
+    t
+};
+
 /// One-byte operators and punctuation (`:`, `<`, `>` may start two-byte ones).
 fn is_single_op(b: u8) -> bool {
     matches!(
@@ -245,7 +256,10 @@ impl Iterator for Lexer<'_> {
                 TokenKind::Number
             }
             b'A'..=b'Z' | b'a'..=b'z' | b'_' => {
-                while i < n && (src[i].is_ascii_alphanumeric() || src[i] == b'_') {
+                i += 1;
+                while let Some(&c) = src.get(i)
+                    && IDENT_BYTE[usize::from(c)]
+                {
                     i += 1;
                 }
                 TokenKind::Ident

@@ -23,11 +23,20 @@ const NONE: u32 = u32::MAX;
 /// token ([`Stream::push`], [`Stream::clear`]).
 pub(crate) struct Stream<'a> {
     pub src: &'a [u8],
-    /// Kind and span of each significant token (kept apart: no padding).
-    kinds: Vec<TokenKind>,
-    spans: Spans,
-    partner: Vec<u32>,
+    /// The significant tokens.
+    toks: Vec<Tok>,
     brackets: Brackets,
+}
+
+/// A significant token: its span (offsets are `u32`: sources are at most
+/// [`super::model::MAX_SOURCE_BYTES`]), its kind and its bracket partner.
+#[derive(Clone, Copy)]
+struct Tok {
+    start: u32,
+    end: u32,
+    /// Token index of the matching bracket, or [`NONE`].
+    partner: u32,
+    kind: TokenKind,
 }
 
 impl<'a> Stream<'a> {
@@ -52,13 +61,13 @@ impl<'a> Stream<'a> {
         (s, problem)
     }
 
-    /// A stream of no tokens over `src`, to be filled with [`Stream::push`].
+    /// A stream of no tokens over `src` (at most
+    /// [`super::model::MAX_SOURCE_BYTES`]), to be filled with [`Stream::push`].
     pub fn empty(src: &'a [u8]) -> Stream<'a> {
+        debug_assert!(src.len() <= super::model::MAX_SOURCE_BYTES);
         Stream {
             src,
-            kinds: Vec::new(),
-            spans: Spans::new(src.len()),
-            partner: Vec::new(),
+            toks: Vec::new(),
             brackets: Brackets::default(),
         }
     }
@@ -67,21 +76,24 @@ impl<'a> Stream<'a> {
     /// matches it if it is a bracket.
     #[inline]
     pub fn push(&mut self, t: Token) {
-        let i = self.kinds.len();
-        self.kinds.push(t.kind);
-        self.spans.push(t.span);
-        self.partner.push(NONE);
+        let i = self.toks.len();
+        self.toks.push(Tok {
+            start: t.span.start as u32,
+            end: t.span.end as u32,
+            partner: NONE,
+            kind: t.kind,
+        });
         if t.kind == TokenKind::Op && t.span.len() == 1 {
             let b = self.src.get(t.span.start).copied().unwrap_or(0);
-            self.brackets.punctuation(i, b, t.span, &mut self.partner);
+            if matches!(b, b'[' | b'(' | b'{' | b']' | b')' | b'}' | b';') {
+                self.brackets.punctuation(i, b, t.span, &mut self.toks);
+            }
         }
     }
 
     /// Forgets the tokens and the open brackets (keeping the storage).
     pub fn clear(&mut self) {
-        self.kinds.clear();
-        self.spans.clear();
-        self.partner.clear();
+        self.toks.clear();
         self.brackets.stack.clear();
         self.brackets.problem = None;
     }
@@ -102,11 +114,13 @@ impl<'a> Stream<'a> {
     }
 
     pub fn len(&self) -> usize {
-        self.kinds.len()
+        self.toks.len()
     }
 
     pub fn span(&self, i: usize) -> Span {
-        self.spans.get(i).unwrap_or_default()
+        self.toks.get(i).map_or_else(Span::default, |t| {
+            Span::new(t.start as usize, t.end as usize)
+        })
     }
 
     /// Span from the start of token `a` to the end of token `b - 1`.
@@ -119,7 +133,7 @@ impl<'a> Stream<'a> {
     }
 
     pub fn kind(&self, i: usize) -> Option<TokenKind> {
-        self.kinds.get(i).copied()
+        self.toks.get(i).map(|t| t.kind)
     }
 
     pub fn text(&self, i: usize) -> &'a [u8] {
@@ -140,9 +154,9 @@ impl<'a> Stream<'a> {
 
     /// Matching bracket of token `i`, if it is a matched bracket.
     pub fn partner(&self, i: usize) -> Option<usize> {
-        self.partner
+        self.toks
             .get(i)
-            .copied()
+            .map(|t| t.partner)
             .filter(|&p| p != NONE)
             .map(|p| p as usize)
     }
@@ -216,47 +230,6 @@ impl Iterator for SplitTop<'_, '_> {
     }
 }
 
-/// Token spans, stored as `u32` offsets for sources under 4 GiB (half the
-/// memory of [`Span`]: the passes over the stream stay in cache longer).
-enum Spans {
-    Narrow(Vec<[u32; 2]>),
-    Wide(Vec<Span>),
-}
-
-impl Spans {
-    fn new(src_len: usize) -> Spans {
-        if u32::try_from(src_len).is_ok() {
-            Spans::Narrow(Vec::new())
-        } else {
-            Spans::Wide(Vec::new())
-        }
-    }
-
-    fn clear(&mut self) {
-        match self {
-            Spans::Narrow(v) => v.clear(),
-            Spans::Wide(v) => v.clear(),
-        }
-    }
-
-    fn push(&mut self, span: Span) {
-        match self {
-            // Offsets fit: the source is shorter than `u32::MAX`.
-            Spans::Narrow(v) => v.push([span.start as u32, span.end as u32]),
-            Spans::Wide(v) => v.push(span),
-        }
-    }
-
-    fn get(&self, i: usize) -> Option<Span> {
-        match self {
-            Spans::Narrow(v) => v
-                .get(i)
-                .map(|&[start, end]| Span::new(start as usize, end as usize)),
-            Spans::Wide(v) => v.get(i).copied(),
-        }
-    }
-}
-
 /// Bracket matching, fed the one-byte punctuation tokens in order. It
 /// stops at the first problem (a `;` inside open brackets is an unclosed
 /// bracket; brackets after a problem stay unmatched).
@@ -269,7 +242,7 @@ struct Brackets {
 
 impl Brackets {
     /// Token `i` is the one-byte operator `b`.
-    fn punctuation(&mut self, i: usize, b: u8, span: Span, partner: &mut [u32]) {
+    fn punctuation(&mut self, i: usize, b: u8, span: Span, toks: &mut [Tok]) {
         if self.problem.is_some() {
             return;
         }
@@ -304,8 +277,8 @@ impl Brackets {
                 };
                 match self.stack.pop() {
                     Some((open_at, _, open)) if open == want => {
-                        partner[open_at] = i as u32;
-                        partner[i] = open_at as u32;
+                        toks[open_at].partner = i as u32;
+                        toks[i].partner = open_at as u32;
                     }
                     Some((_, _, open)) => {
                         self.problem = Some((
