@@ -27,7 +27,9 @@ use super::model::{
     Program, RobTarget, RuntimeChange, Scope, Storage, TargetRole, ToolData, Usage, WobjData,
     push_usage,
 };
-use super::parser::{Agg, AggBuf, Args, Cutter, Item, Stmt, Stream, aggregate, arguments};
+use super::parser::{
+    Agg, AggBuf, Args, Cutter, Item, Stmt, Stream, aggregate, arguments, arguments_into,
+};
 
 type Problem = (Span, SyntaxProblem);
 
@@ -228,6 +230,8 @@ struct Builder<'a> {
     deferred: Vec<Deferred>,
     /// Routines of the deferred statements.
     routines: Vec<std::rc::Rc<str>>,
+    /// Reused storage for the arguments of an instruction.
+    args: Args,
 }
 
 /// Which list of the model a declaration's literals go to.
@@ -1198,9 +1202,11 @@ impl<'a> Builder<'a> {
 
     /// Reads `ConfL \Off|\On` and `ConfJ \Off|\On` into the routine's configuration state.
     fn track_conf_switch(&mut self, s: &Stream<'a>, st: &Stmt, name: &[u8], lines: &LineIndex) {
-        if self.conf.routine.as_deref().map(str::to_ascii_lowercase)
-            != st.routine.as_deref().map(str::to_ascii_lowercase)
-        {
+        let same_routine = match (self.conf.routine.as_deref(), st.routine.as_deref()) {
+            (Some(a), Some(b)) => a.eq_ignore_ascii_case(b),
+            (a, b) => a.is_none() && b.is_none(),
+        };
+        if !same_routine {
             self.conf = ConfState {
                 routine: st.routine.clone(),
                 ..ConfState::default()
@@ -1233,8 +1239,11 @@ impl<'a> Builder<'a> {
 
     /// The `ConfL\Off` / `ConfJ\Off` line in force for a move instruction named `name`.
     fn conf_off_for(&self, name: &[u8]) -> Option<usize> {
-        let lower = name.to_ascii_lowercase();
-        let joint = lower.starts_with(b"movej") || lower.starts_with(b"triggj");
+        let starts = |prefix: &[u8]| {
+            name.get(..prefix.len())
+                .is_some_and(|p| p.eq_ignore_ascii_case(prefix))
+        };
+        let joint = starts(b"movej") || starts(b"triggj");
         if joint {
             self.conf.joint_off_line
         } else {
@@ -1267,7 +1276,8 @@ impl<'a> Builder<'a> {
         } else {
             st.end
         };
-        let args = arguments(s, st.start + 1, end);
+        let mut args = std::mem::take(&mut self.args);
+        arguments_into(s, st.start + 1, end, &mut args);
         let tool = layout
             .tool_index(args.positional.len())
             .and_then(|i| args.positional.get(i))
@@ -1357,6 +1367,7 @@ impl<'a> Builder<'a> {
                 push_usage(&mut self.found.wobjs[i].usages, u.clone());
             }
         }
+        self.args = args;
         consumed
     }
 

@@ -74,7 +74,7 @@ impl<'a> Stream<'a> {
 
     /// Appends the significant token `t` (tokens come in source order) and
     /// matches it if it is a bracket.
-    #[inline]
+    #[inline(always)]
     pub fn push(&mut self, t: Token) {
         let i = self.toks.len();
         self.toks.push(Tok {
@@ -113,10 +113,12 @@ impl<'a> Stream<'a> {
         self.brackets.finish()
     }
 
+    #[inline]
     pub fn len(&self) -> usize {
         self.toks.len()
     }
 
+    #[inline]
     pub fn span(&self, i: usize) -> Span {
         self.toks.get(i).map_or_else(Span::default, |t| {
             Span::new(t.start as usize, t.end as usize)
@@ -124,6 +126,7 @@ impl<'a> Stream<'a> {
     }
 
     /// Span from the start of token `a` to the end of token `b - 1`.
+    #[inline]
     pub fn range_span(&self, a: usize, b: usize) -> Span {
         if a >= b {
             let s = self.span(a).start;
@@ -132,27 +135,38 @@ impl<'a> Stream<'a> {
         Span::new(self.span(a).start, self.span(b - 1).end)
     }
 
+    #[inline]
     pub fn kind(&self, i: usize) -> Option<TokenKind> {
         self.toks.get(i).map(|t| t.kind)
     }
 
+    #[inline]
     pub fn text(&self, i: usize) -> &'a [u8] {
         self.span(i).slice(self.src)
     }
 
+    #[inline]
     pub fn is_op(&self, i: usize, op: &[u8]) -> bool {
-        self.kind(i) == Some(TokenKind::Op) && self.text(i) == op
+        match self.toks.get(i) {
+            Some(t) if t.kind == TokenKind::Op && (t.end - t.start) as usize == op.len() => {
+                self.src.get(t.start as usize..t.end as usize) == Some(op)
+            }
+            _ => false,
+        }
     }
 
+    #[inline]
     pub fn is_kw(&self, i: usize, kw: &str) -> bool {
         self.kind(i) == Some(TokenKind::Ident) && self.text(i).eq_ignore_ascii_case(kw.as_bytes())
     }
 
+    #[inline]
     pub fn ident(&self, i: usize) -> Option<&'a [u8]> {
         (self.kind(i) == Some(TokenKind::Ident)).then(|| self.text(i))
     }
 
     /// Matching bracket of token `i`, if it is a matched bracket.
+    #[inline]
     pub fn partner(&self, i: usize) -> Option<usize> {
         self.toks
             .get(i)
@@ -162,6 +176,7 @@ impl<'a> Stream<'a> {
     }
 
     /// Index after the bracketed group opened at `i`, or `i + 1` for other tokens.
+    #[inline]
     pub fn skip(&self, i: usize) -> usize {
         match self.partner(i) {
             Some(p) if p > i => p + 1,
@@ -170,8 +185,14 @@ impl<'a> Stream<'a> {
     }
 
     /// True if token `i` is the one-byte operator `op`.
+    #[inline]
     fn is_op_byte(&self, i: usize, op: u8) -> bool {
-        self.kind(i) == Some(TokenKind::Op) && self.text(i) == [op]
+        match self.toks.get(i) {
+            Some(t) if t.kind == TokenKind::Op && t.end == t.start + 1 => {
+                self.src.get(t.start as usize) == Some(&op)
+            }
+            _ => false,
+        }
     }
 
     /// Splits `a..b` at top-level occurrences of the one-byte operator
@@ -729,8 +750,16 @@ pub(crate) struct Args {
 /// Splits `a..b` (the tokens after the instruction name, without `;`) into arguments.
 pub(crate) fn arguments(s: &Stream, a: usize, b: usize) -> Args {
     let mut args = Args::default();
+    arguments_into(s, a, b, &mut args);
+    args
+}
+
+/// [`arguments`] into `args` (emptied first), reusing its storage.
+pub(crate) fn arguments_into(s: &Stream, a: usize, b: usize, args: &mut Args) {
+    args.positional.clear();
+    args.optional.clear();
     if a >= b {
-        return args;
+        return;
     }
     for (sa, sb) in s.split_top(a, b, b',') {
         let pos_end = s.find_top(sa, sb, b"\\").unwrap_or(sb);
@@ -753,7 +782,6 @@ pub(crate) fn arguments(s: &Stream, a: usize, b: usize) -> Args {
             i = next.max(i + 1);
         }
     }
-    args
 }
 
 #[cfg(test)]
