@@ -21,7 +21,7 @@ use std::sync::{Arc, OnceLock};
 
 use super::error::{Location, RapidError, SyntaxProblem, decode_text};
 use super::instructions::{self, RUNTIME_FUNCTIONS};
-use super::lexer::{Lexer, LineIndex, Span, TokenKind};
+use super::lexer::{Lexer, LineIndex, Span, TokenKind, number_value};
 use super::model::{
     DataLink, DataLinkKind, Declaration, Dim, Displacement, JointTarget, ModuleHeader, Num, Pose,
     Program, RobTarget, RuntimeChange, Scope, Storage, TargetRole, ToolData, Usage, WobjData,
@@ -593,6 +593,59 @@ fn sub_len(item: &Item) -> Option<usize> {
     }
 }
 
+/// The robtarget literal whose `[` is token `open` when it is exactly
+/// `[[x,y,z],[q1,q2,q3,q4],[c1,c4,c6,cx],[e1,…,e6]]` of (optionally signed) numbers: its
+/// span and values, the same as [`aggregate`] and [`robtarget_values`] give. `None` for
+/// anything else (which those then read, or report).
+fn plain_robtarget(s: &Stream, open: usize) -> Option<(Span, RtValues)> {
+    /// Reads `[n, …, n]` (`out.len()` numbers) from token `*i` on.
+    fn group(s: &Stream, i: &mut usize, out: &mut [Num]) -> Option<()> {
+        if !s.is_op(*i, b"[") {
+            return None;
+        }
+        *i += 1;
+        for (k, slot) in out.iter_mut().enumerate() {
+            if k > 0 {
+                if !s.is_op(*i, b",") {
+                    return None;
+                }
+                *i += 1;
+            }
+            let a = *i;
+            let negative = s.is_op(a, b"-");
+            let num_at = if negative || s.is_op(a, b"+") {
+                a + 1
+            } else {
+                a
+            };
+            if s.kind(num_at) != Some(TokenKind::Number) {
+                return None;
+            }
+            let v = number_value(s.text(num_at))?;
+            let v = if negative { -v } else { v };
+            *slot = Num::new(v, s.range_span(a, num_at + 1))?;
+            *i = num_at + 1;
+        }
+        if !s.is_op(*i, b"]") {
+            return None;
+        }
+        *i += 1;
+        Some(())
+    }
+    let close = s.partner(open)?;
+    let mut v: RtValues = Default::default();
+    let mut i = open + 1;
+    group(s, &mut i, &mut v.0)?;
+    for part in [&mut v.1[..], &mut v.2[..], &mut v.3[..]] {
+        if !s.is_op(i, b",") {
+            return None;
+        }
+        i += 1;
+        group(s, &mut i, part)?;
+    }
+    (i == close).then(|| (Span::new(s.span(open).start, s.span(close).end), v))
+}
+
 /// Cheap shape test: `[[3],[4],[4],[6]]`.
 fn robtarget_shaped(agg: &Agg) -> bool {
     agg.len() == 4
@@ -868,6 +921,16 @@ impl<'a> Builder<'a> {
         let Some(open) = s.whole_group(a, b, b"[") else {
             return;
         };
+        // A scalar robtarget written plainly (nearly all of them): read straight from the
+        // tokens, as the general aggregate walk below would.
+        if self.found.decls[d].dims.is_empty()
+            && self.found.decls[d].type_name == "robtarget"
+            && let Some((span, v)) = plain_robtarget(s, open)
+        {
+            let name = self.found.decls[d].name.clone();
+            self.push_robtarget(lines, span, v, Some(name), None, None, Some(d));
+            return;
+        }
         self.with_aggregate(s, open, |b, agg| {
             let depth = b.found.decls[d].dims.len();
             b.walk_declaration(s, lines, d, agg, depth, &mut Vec::new());
@@ -1837,6 +1900,36 @@ fn is_identifier(text: &[u8]) -> bool {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_plain_robtarget_reads_as_the_aggregate_walk_reads_it() {
+        let literals: [&[u8]; 9] = [
+            b"[[1,2,3],[1,0,0,0],[0,0,0,0],[9E9,9E9,9E9,9E9,9E9,9E9]]",
+            b"[ [ -1.5 , +2 ,3. ] ,[.5,-0,0,1E-3],[0,-1,0,1], [9E+09,1,2,3,4,-5]]",
+            b"[[1,2,3],[1,0,0,0],[0,0,0,0],[9E9,9E9,9E9,9E9,9E9,9E9],[1]]",
+            b"[[1,2,3,4],[1,0,0,0],[0,0,0,0],[9E9,9E9,9E9,9E9,9E9,9E9]]",
+            b"[[1,2,1e400],[1,0,0,0],[0,0,0,0],[9E9,9E9,9E9,9E9,9E9,9E9]]",
+            b"[[1,2,x],[1,0,0,0],[0,0,0,0],[9E9,9E9,9E9,9E9,9E9,9E9]]",
+            b"[[1,2,--3],[1,0,0,0],[0,0,0,0],[9E9,9E9,9E9,9E9,9E9,9E9]]",
+            b"[[1,2,3],[1,0,0,0],[0,0,0,0],[9E9,9E9,9E9,9E9,9E9]]",
+            b"[[1,2,3],[1,0,0,0],[0,0,0,0],[9E9,9E9,9E9,9E9,9E9,9E9],]",
+        ];
+        let mut plain = 0;
+        for text in literals {
+            let (s, problem) = Stream::new(text, Lexer::new(text), |_| {});
+            assert!(problem.is_none());
+            let mut buf = AggBuf::default();
+            let agg = aggregate(&s, 0, &mut buf);
+            let general = robtarget_values(text, &agg).ok().map(|v| (agg.span, v));
+            let fast = plain_robtarget(&s, 0);
+            if let Some(fast) = fast {
+                plain += 1;
+                assert_eq!(Some(fast), general, "{}", String::from_utf8_lossy(text));
+            }
+        }
+        // The first two are plain; the rest are left to the general walk.
+        assert_eq!(plain, 2);
+    }
 
     #[test]
     fn a_source_beyond_the_limit_is_a_located_error_and_round_trips() {
