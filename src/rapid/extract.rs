@@ -1442,6 +1442,14 @@ impl<'a> Builder<'a> {
         role: TargetRole,
         usage: Usage,
     ) {
+        // A plain robtarget literal (not a pose, nor a jointtarget): straight from the tokens.
+        if role != TargetRole::JointTarget
+            && let Some((span, v)) = plain_robtarget(s, open)
+        {
+            let i = self.push_robtarget(lines, span, v, None, None, None, None);
+            push_usage(&mut self.found.robtargets[i].usages, usage);
+            return;
+        }
         self.with_aggregate(s, open, |b, agg| {
             b.inline_target_literal(s.src, lines, agg, role, usage);
         });
