@@ -24,6 +24,7 @@
 //! one reflector, a theta6 offset into the reflector's lateral offset, so the compensation does
 //! not depend on that choice.
 
+pub mod job;
 pub mod program;
 pub mod uncertainty;
 
