@@ -92,6 +92,54 @@ pub struct Lexed {
     pub problems: Vec<(Span, SyntaxProblem)>,
 }
 
+/// What the first byte of a token says about it (see [`Lexer::next`]).
+#[derive(Clone, Copy)]
+enum Class {
+    Lf,
+    Cr,
+    /// Space, tab, vertical tab, form feed.
+    Space,
+    Bang,
+    Quote,
+    /// A `%%%` header, or else an operator.
+    Percent,
+    Digit,
+    /// A number (`.5`), or else an operator.
+    Dot,
+    /// A letter or `_`.
+    Alpha,
+    /// `:`, `<`, `>`: may start a two-byte operator.
+    Compare,
+    /// Any other one-byte operator.
+    Op,
+    Other,
+}
+
+/// The [`Class`] of every byte.
+static CLASS: [Class; 256] = {
+    let mut t = [Class::Other; 256];
+    let mut b = 0;
+    while b < 256 {
+        let c = b as u8;
+        t[b] = match c {
+            b'\n' => Class::Lf,
+            b'\r' => Class::Cr,
+            b' ' | b'\t' | 0x0b | 0x0c => Class::Space,
+            b'!' => Class::Bang,
+            b'"' => Class::Quote,
+            b'%' => Class::Percent,
+            b'0'..=b'9' => Class::Digit,
+            b'.' => Class::Dot,
+            b'A'..=b'Z' | b'a'..=b'z' | b'_' => Class::Alpha,
+            b':' | b'<' | b'>' => Class::Compare,
+            _ if is_single_op(c) => Class::Op,
+            _ => Class::Other,
+        };
+        b += 1;
+    }
+    t
+};
+
 /// Bytes that continue an identifier: `[A-Za-z0-9_]`.
 static IDENT_BYTE: [bool; 256] = {
     let mut t = [false; 256];
@@ -104,7 +152,7 @@ static IDENT_BYTE: [bool; 256] = {
 };
 
 /// One-byte operators and punctuation (`:`, `<`, `>` may start two-byte ones).
-fn is_single_op(b: u8) -> bool {
+const fn is_single_op(b: u8) -> bool {
     matches!(
         b,
         b'+' | b'-'
@@ -191,31 +239,32 @@ impl Iterator for Lexer<'_> {
         }
         let start = i;
         let b = src[i];
-        let kind = match b {
-            b'\n' => {
+        let kind = match CLASS[usize::from(b)] {
+            Class::Lf => {
                 i += 1;
                 TokenKind::Newline
             }
-            b'\r' => {
+            Class::Cr => {
                 i += 1;
                 if src.get(i) == Some(&b'\n') {
                     i += 1;
                 }
                 TokenKind::Newline
             }
-            b' ' | b'\t' | 0x0b | 0x0c => {
+            Class::Space => {
+                i += 1;
                 while i < n && matches!(src[i], b' ' | b'\t' | 0x0b | 0x0c) {
                     i += 1;
                 }
                 TokenKind::Whitespace
             }
-            b'!' => {
+            Class::Bang => {
                 while i < n && src[i] != b'\n' && src[i] != b'\r' {
                     i += 1;
                 }
                 TokenKind::Comment
             }
-            b'"' => {
+            Class::Quote => {
                 i += 1;
                 loop {
                     match src.get(i) {
@@ -234,7 +283,7 @@ impl Iterator for Lexer<'_> {
                 }
                 TokenKind::String
             }
-            b'%' if src[i..].starts_with(b"%%%") => {
+            Class::Percent if src[i..].starts_with(b"%%%") => {
                 match find(&src[i + 3..], b"%%%") {
                     Some(p) => i += 3 + p + 3,
                     None => {
@@ -247,15 +296,15 @@ impl Iterator for Lexer<'_> {
                 }
                 TokenKind::Header
             }
-            b'0'..=b'9' => {
+            Class::Digit => {
                 i = number_end(src, i);
                 TokenKind::Number
             }
-            b'.' if src.get(i + 1).is_some_and(u8::is_ascii_digit) => {
+            Class::Dot if src.get(i + 1).is_some_and(u8::is_ascii_digit) => {
                 i = number_end(src, i);
                 TokenKind::Number
             }
-            b'A'..=b'Z' | b'a'..=b'z' | b'_' => {
+            Class::Alpha => {
                 i += 1;
                 while let Some(&c) = src.get(i)
                     && IDENT_BYTE[usize::from(c)]
@@ -264,7 +313,7 @@ impl Iterator for Lexer<'_> {
                 }
                 TokenKind::Ident
             }
-            b':' | b'<' | b'>' => {
+            Class::Compare => {
                 let next = src.get(i + 1).copied();
                 i += match (b, next) {
                     (b':', Some(b'=')) | (b'<', Some(b'>' | b'=')) | (b'>', Some(b'=')) => 2,
@@ -272,11 +321,12 @@ impl Iterator for Lexer<'_> {
                 };
                 TokenKind::Op
             }
-            _ if is_single_op(b) => {
+            // `%` not opening a header, `.` not starting a number: one-byte operators.
+            Class::Op | Class::Percent | Class::Dot => {
                 i += 1;
                 TokenKind::Op
             }
-            _ => {
+            Class::Other => {
                 if b == 0 && !self.saw_nul {
                     self.saw_nul = true;
                     self.problems
