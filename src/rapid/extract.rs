@@ -600,20 +600,21 @@ fn sub_len(item: &Item) -> Option<usize> {
 fn plain_robtarget(s: &Stream, open: usize) -> Option<(Span, RtValues)> {
     /// Reads `[n, …, n]` (`out.len()` numbers) from token `*i` on.
     fn group(s: &Stream, i: &mut usize, out: &mut [Num]) -> Option<()> {
-        if !s.is_op(*i, b"[") {
+        if s.op_byte(*i) != Some(b'[') {
             return None;
         }
         *i += 1;
         for (k, slot) in out.iter_mut().enumerate() {
             if k > 0 {
-                if !s.is_op(*i, b",") {
+                if s.op_byte(*i) != Some(b',') {
                     return None;
                 }
                 *i += 1;
             }
             let a = *i;
-            let negative = s.is_op(a, b"-");
-            let num_at = if negative || s.is_op(a, b"+") {
+            let sign = s.op_byte(a);
+            let negative = sign == Some(b'-');
+            let num_at = if negative || sign == Some(b'+') {
                 a + 1
             } else {
                 a
@@ -621,12 +622,13 @@ fn plain_robtarget(s: &Stream, open: usize) -> Option<(Span, RtValues)> {
             if s.kind(num_at) != Some(TokenKind::Number) {
                 return None;
             }
-            let v = number_value(s.text(num_at))?;
+            let text = s.span(num_at);
+            let v = number_value(text.slice(s.src))?;
             let v = if negative { -v } else { v };
-            *slot = Num::new(v, s.range_span(a, num_at + 1))?;
+            *slot = Num::new(v, Span::new(s.span(a).start, text.end))?;
             *i = num_at + 1;
         }
-        if !s.is_op(*i, b"]") {
+        if s.op_byte(*i) != Some(b']') {
             return None;
         }
         *i += 1;
@@ -637,7 +639,7 @@ fn plain_robtarget(s: &Stream, open: usize) -> Option<(Span, RtValues)> {
     let mut i = open + 1;
     group(s, &mut i, &mut v.0)?;
     for part in [&mut v.1[..], &mut v.2[..], &mut v.3[..]] {
-        if !s.is_op(i, b",") {
+        if s.op_byte(i) != Some(b',') {
             return None;
         }
         i += 1;

@@ -184,6 +184,17 @@ impl<'a> Stream<'a> {
         }
     }
 
+    /// The byte of token `i` if it is a one-byte operator.
+    #[inline]
+    pub fn op_byte(&self, i: usize) -> Option<u8> {
+        match self.toks.get(i) {
+            Some(t) if t.kind == TokenKind::Op && t.end == t.start + 1 => {
+                self.src.get(t.start as usize).copied()
+            }
+            _ => None,
+        }
+    }
+
     /// True if token `i` is the one-byte operator `op`.
     #[inline]
     fn is_op_byte(&self, i: usize, op: u8) -> bool {
