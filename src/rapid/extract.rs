@@ -65,9 +65,7 @@ fn build_within(file: &str, src: Vec<u8>, limit: usize) -> (Program, Vec<RapidEr
         let mut b = Builder::default();
         // At most this many robtarget literals: reserving avoids regrowing
         // (and copying) the large `RobTarget`s.
-        b.found
-            .robtargets
-            .reserve(src.iter().filter(|&&c| c == b'[').count() / 5);
+        b.found.robtargets.reserve(count_byte(&src, b'[') / 5);
         // One statement at a time (or a few: what lies between two top-level
         // `;`): no token stream of the whole file is kept. Declarations are
         // read at once; the other statements (moves, assignments) are kept as
@@ -1885,6 +1883,13 @@ fn commented_robtargets(src: &[u8], comments: &[Span]) -> Vec<Span> {
     out
 }
 
+/// How many bytes of `src` are `b` (counted in byte lanes, 255 at a time: vectorised).
+fn count_byte(src: &[u8], b: u8) -> usize {
+    src.chunks(255)
+        .map(|c| usize::from(c.iter().fold(0u8, |n, &x| n + u8::from(x == b))))
+        .sum()
+}
+
 /// The number of leading `k` in `0..n` for which `pred` holds (`pred` must be true on a
 /// prefix, false after it).
 fn partition_point(n: usize, pred: impl Fn(usize) -> bool) -> usize {
@@ -1910,6 +1915,17 @@ fn is_identifier(text: &[u8]) -> bool {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn count_byte_counts_every_occurrence() {
+        let all = vec![b'['; 1000];
+        assert_eq!(count_byte(&all, b'['), 1000);
+        let mixed: Vec<u8> = (0..10_000u32)
+            .map(|i| if i % 7 == 0 { b'[' } else { b'x' })
+            .collect();
+        assert_eq!(count_byte(&mixed, b'['), 1429);
+        assert_eq!(count_byte(b"", b'['), 0);
+    }
 
     #[test]
     fn a_plain_robtarget_reads_as_the_aggregate_walk_reads_it() {
