@@ -223,7 +223,7 @@ struct Builder<'a> {
     conf: ConfState,
     /// Texts of usages (instruction, tool, work object, function) by their source bytes: one
     /// shared allocation per distinct text.
-    texts: HashMap<&'a [u8], Arc<str>, BuildHasherDefault<Fnv>>,
+    texts: HashMap<&'a [u8], Arc<str>, BuildHasherDefault<NameHasher>>,
     /// The statements that are not declarations, read once all declarations are known.
     deferred: Vec<Deferred>,
     /// Routines of the deferred statements.
@@ -289,7 +289,7 @@ struct ConfState {
 #[derive(Default)]
 struct NameTable<'a> {
     /// Name → (first, last) declaration of that name.
-    ends: HashMap<Caseless<'a>, (usize, usize), BuildHasherDefault<Fnv>>,
+    ends: HashMap<Caseless<'a>, (usize, usize), BuildHasherDefault<NameHasher>>,
     /// Declaration → the next declaration of the same name (`usize::MAX`: none).
     next: Vec<usize>,
 }
@@ -380,15 +380,15 @@ impl Hash for Caseless<'_> {
 /// of FxHash). std's SipHash guards against crafted keys, which a program's own
 /// identifiers are not.
 #[derive(Default)]
-pub(crate) struct Fnv(u64);
+pub(crate) struct NameHasher(u64);
 
-impl Fnv {
+impl NameHasher {
     fn add(&mut self, w: u64) {
         self.0 = (self.0.rotate_left(5) ^ w).wrapping_mul(0x517c_c1b7_2722_0a95);
     }
 }
 
-impl Hasher for Fnv {
+impl Hasher for NameHasher {
     fn write(&mut self, bytes: &[u8]) {
         let mut chunks = bytes.chunks_exact(8);
         for c in &mut chunks {

@@ -10,7 +10,7 @@
 //! and from an array to the data its elements are initialised from. The graph is walked to a
 //! fixed point, so chains of assignments are followed (and cycles end).
 
-use super::extract::{Caseless, Fnv};
+use super::extract::{Caseless, NameHasher};
 use super::model::{Program, Scope, Usage};
 use std::collections::{HashMap, HashSet, VecDeque};
 use std::hash::BuildHasherDefault;
@@ -40,7 +40,8 @@ pub fn link(programs: &mut [Program]) -> LinkReport {
     {
         let programs: &[Program] = programs;
         // Global names of the task: module-level, not LOCAL (borrowed, compared ignoring case).
-        let mut global: HashMap<Caseless<'_>, Node, BuildHasherDefault<Fnv>> = HashMap::default();
+        let mut global: HashMap<Caseless<'_>, Node, BuildHasherDefault<NameHasher>> =
+            HashMap::default();
         for (m, p) in programs.iter().enumerate() {
             for (d, decl) in p.declarations().iter().enumerate() {
                 if decl.routine.is_none() && decl.scope != Scope::Local {
