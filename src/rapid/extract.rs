@@ -16,17 +16,20 @@
 
 use std::collections::HashMap;
 use std::hash::{BuildHasherDefault, Hash, Hasher};
+use std::ops::Range;
 use std::sync::{Arc, OnceLock};
 
 use super::error::{Location, RapidError, SyntaxProblem, decode_text};
 use super::instructions::{self, RUNTIME_FUNCTIONS};
-use super::lexer::{Lexer, LineIndex, Span, TokenKind};
+use super::lexer::{Lexer, LineIndex, Span, TokenKind, number_value};
 use super::model::{
     DataLink, DataLinkKind, Declaration, Dim, Displacement, JointTarget, ModuleHeader, Num, Pose,
     Program, RobTarget, RuntimeChange, Scope, Storage, TargetRole, ToolData, Usage, WobjData,
     push_usage,
 };
-use super::parser::{Agg, AggBuf, Args, Item, Stmt, Stream, aggregate, arguments, statements};
+use super::parser::{
+    Agg, AggBuf, Args, Cutter, Item, Stmt, Stream, aggregate, arguments, arguments_into,
+};
 
 type Problem = (Span, SyntaxProblem);
 
@@ -60,24 +63,70 @@ fn build_within(file: &str, src: Vec<u8>, limit: usize) -> (Program, Vec<RapidEr
     // The builder borrows names from `src`: it is done before `src` moves.
     let found = {
         let mut b = Builder::default();
-        let (stream, bracket) = Stream::new(&src, &mut lexer, |t| {
-            lines.add_token(&src, t);
-            if t.kind == TokenKind::Comment && t.span.slice(&src).windows(2).any(|w| w == b"[[") {
-                comments.push(t.span);
+        // At most this many robtarget literals: reserving avoids regrowing
+        // (and copying) the large `RobTarget`s.
+        b.found.robtargets.reserve(count_byte(&src, b'[') / 5);
+        // One statement at a time (or a few: what lies between two top-level
+        // `;`): no token stream of the whole file is kept. Declarations are
+        // read at once; the other statements (moves, assignments) are kept as
+        // byte ranges and read again once every declaration is known.
+        let mut stream = Stream::empty(&src);
+        let mut cutter = Cutter::default();
+        let mut stmts = Vec::new();
+        let mut has_endmodule = false;
+        let mut unbalanced = false;
+        for t in &mut lexer {
+            if t.kind.is_trivia() {
+                lines.add_token(&src, t);
+                if t.kind == TokenKind::Comment && t.span.slice(&src).windows(2).any(|w| w == b"[[")
+                {
+                    comments.push(t.span);
+                }
+                continue;
             }
-        });
+            if t.kind == TokenKind::Ident
+                && t.span.len() == 9
+                && t.span.slice(&src).eq_ignore_ascii_case(b"endmodule")
+            {
+                has_endmodule = true;
+            }
+            if unbalanced {
+                continue;
+            }
+            stream.push(t);
+            if stream.has_bracket_problem() {
+                unbalanced = true;
+                continue;
+            }
+            if t.kind == TokenKind::Op
+                && t.span.len() == 1
+                && src[t.span.start] == b';'
+                && stream.open_brackets() == 0
+            {
+                cutter.cut(&stream, false, &mut stmts);
+                b.read_statements(&stream, &mut stmts, &lines);
+                if cutter.done(&stream) {
+                    stream.clear();
+                    cutter.restart();
+                }
+            }
+        }
         problems.append(&mut lexer.problems);
-        // `ENDMODULE` is usually the last significant token: look from the end.
-        b.found.has_endmodule = (0..stream.len())
-            .rev()
-            .any(|i| stream.is_kw(i, "endmodule"));
-        match bracket {
-            Some(p) => problems.push(p),
+        match stream.finish() {
+            Some(p) => {
+                // After an unbalanced bracket the statements are unknown: no model.
+                problems.push(p);
+                b.found = Found::default();
+            }
             None => {
-                b.run(&stream, &lines);
+                cutter.cut(&stream, true, &mut stmts);
+                b.read_statements(&stream, &mut stmts, &lines);
+                drop(stream);
+                b.read_deferred(&src, &lines);
                 problems.append(&mut b.problems);
             }
         }
+        b.found.has_endmodule = has_endmodule;
         b.found
     };
     let mut found = found;
@@ -165,12 +214,8 @@ struct Builder<'a> {
     aggs: AggBuf,
     /// Names of the statement being read, resolved once.
     statement_names: StatementNames,
-    /// declaration index → robtarget / jointtarget / tool / wobj indices.
-    rt_of: Vec<Vec<usize>>,
-    jt_of: Vec<Vec<usize>>,
-    tool_of: Vec<Vec<usize>>,
-    wobj_of: Vec<Vec<usize>>,
-    refs: Vec<usize>,
+    /// Per declaration: its literals and the references to it.
+    lits: Vec<Literals>,
     /// (declaration, element index) → its [`DataLink`] in `found.links`, for arrays
     /// initialised from names: a move to `Arr{3}` reaches the third name only.
     element_links: HashMap<(usize, Vec<usize>), usize>,
@@ -178,7 +223,57 @@ struct Builder<'a> {
     conf: ConfState,
     /// Texts of usages (instruction, tool, work object, function) by their source bytes: one
     /// shared allocation per distinct text.
-    texts: HashMap<&'a [u8], Arc<str>, BuildHasherDefault<Fnv>>,
+    texts: HashMap<&'a [u8], Arc<str>, BuildHasherDefault<NameHasher>>,
+    /// The statements that are not declarations, read once all declarations are known.
+    deferred: Vec<Deferred>,
+    /// Routines of the deferred statements.
+    routines: Vec<std::rc::Rc<str>>,
+    /// Reused storage for the arguments of an instruction.
+    args: Args,
+}
+
+/// Which list of the model a declaration's literals go to.
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum List {
+    /// Robtargets: of a `robtarget` declaration, or embedded in a RECORD.
+    Rob,
+    Joint,
+    Tool,
+    Wobj,
+}
+
+impl List {
+    fn of(type_name: &str) -> List {
+        match type_name {
+            "jointtarget" => List::Joint,
+            "tooldata" => List::Tool,
+            "wobjdata" => List::Wobj,
+            _ => List::Rob,
+        }
+    }
+}
+
+/// The literals of one declaration: indices `start..end` into its [`List`] (they are
+/// pushed together, while the declaration is read), and the references to its name.
+struct Literals {
+    start: u32,
+    end: u32,
+    refs: u32,
+    list: List,
+}
+
+/// [`Deferred::routine`] of a statement at module level.
+const NO_ROUTINE: u32 = u32::MAX;
+
+/// A statement kept to be read after the declarations: its bytes, from its first
+/// significant token to the end of its last.
+struct Deferred {
+    start: u32,
+    end: u32,
+    /// Index into [`Builder::routines`], or [`NO_ROUTINE`].
+    routine: u32,
+    /// The significant token before the statement is a `.`.
+    after_dot: bool,
 }
 
 /// Configuration monitoring switches read so far in one routine (source order).
@@ -194,7 +289,7 @@ struct ConfState {
 #[derive(Default)]
 struct NameTable<'a> {
     /// Name → (first, last) declaration of that name.
-    ends: HashMap<Caseless<'a>, (usize, usize), BuildHasherDefault<Fnv>>,
+    ends: HashMap<Caseless<'a>, (usize, usize), BuildHasherDefault<NameHasher>>,
     /// Declaration → the next declaration of the same name (`usize::MAX`: none).
     next: Vec<usize>,
 }
@@ -264,27 +359,61 @@ impl Eq for Caseless<'_> {}
 
 impl Hash for Caseless<'_> {
     fn hash<H: Hasher>(&self, state: &mut H) {
-        for b in self.0 {
-            state.write_u8(b.to_ascii_lowercase());
+        // Eight bytes at a time, each `| 0x20`: that folds ASCII case (and maps a few
+        // other bytes together), so names equal but for case hash alike.
+        const FOLD: u64 = 0x2020_2020_2020_2020;
+        let mut chunks = self.0.chunks_exact(8);
+        for c in &mut chunks {
+            let mut w = [0; 8];
+            w.copy_from_slice(c);
+            state.write_u64(u64::from_le_bytes(w) | FOLD);
         }
+        let rest = chunks.remainder();
+        let mut w = [0; 8];
+        w[..rest.len()].copy_from_slice(rest);
+        let pad = u64::MAX.checked_shl(8 * rest.len() as u32).unwrap_or(0);
+        state.write_u64((u64::from_le_bytes(w) | FOLD) & !pad);
     }
 }
 
-/// FNV-1a: fast for short names (std's SipHash guards against crafted keys,
-/// which a program's own identifiers are not).
-pub(crate) struct Fnv(u64);
+/// A fast hasher for names, eight bytes per step (a multiply-rotate in the manner
+/// of FxHash). std's SipHash guards against crafted keys, which a program's own
+/// identifiers are not.
+#[derive(Default)]
+pub(crate) struct NameHasher(u64);
 
-impl Default for Fnv {
-    fn default() -> Fnv {
-        Fnv(0xcbf2_9ce4_8422_2325)
+impl NameHasher {
+    fn add(&mut self, w: u64) {
+        self.0 = (self.0.rotate_left(5) ^ w).wrapping_mul(0x517c_c1b7_2722_0a95);
     }
 }
 
-impl Hasher for Fnv {
+impl Hasher for NameHasher {
     fn write(&mut self, bytes: &[u8]) {
-        for &b in bytes {
-            self.0 = (self.0 ^ u64::from(b)).wrapping_mul(0x0000_0100_0000_01b3);
+        let mut chunks = bytes.chunks_exact(8);
+        for c in &mut chunks {
+            let mut w = [0; 8];
+            w.copy_from_slice(c);
+            self.add(u64::from_le_bytes(w));
         }
+        let rest = chunks.remainder();
+        if !rest.is_empty() {
+            let mut w = [0; 8];
+            w[..rest.len()].copy_from_slice(rest);
+            self.add(u64::from_le_bytes(w));
+        }
+    }
+
+    fn write_u8(&mut self, b: u8) {
+        self.add(u64::from(b));
+    }
+
+    fn write_u64(&mut self, w: u64) {
+        self.add(w);
+    }
+
+    fn write_usize(&mut self, n: usize) {
+        self.add(n as u64);
     }
 
     fn finish(&self) -> u64 {
@@ -462,6 +591,61 @@ fn sub_len(item: &Item) -> Option<usize> {
     }
 }
 
+/// The robtarget literal whose `[` is token `open` when it is exactly
+/// `[[x,y,z],[q1,q2,q3,q4],[c1,c4,c6,cx],[e1,…,e6]]` of (optionally signed) numbers: its
+/// span and values, the same as [`aggregate`] and [`robtarget_values`] give. `None` for
+/// anything else (which those then read, or report).
+fn plain_robtarget(s: &Stream, open: usize) -> Option<(Span, RtValues)> {
+    /// Reads `[n, …, n]` (`out.len()` numbers) from token `*i` on.
+    fn group(s: &Stream, i: &mut usize, out: &mut [Num]) -> Option<()> {
+        if s.op_byte(*i) != Some(b'[') {
+            return None;
+        }
+        *i += 1;
+        for (k, slot) in out.iter_mut().enumerate() {
+            if k > 0 {
+                if s.op_byte(*i) != Some(b',') {
+                    return None;
+                }
+                *i += 1;
+            }
+            let a = *i;
+            let sign = s.op_byte(a);
+            let negative = sign == Some(b'-');
+            let num_at = if negative || sign == Some(b'+') {
+                a + 1
+            } else {
+                a
+            };
+            if s.kind(num_at) != Some(TokenKind::Number) {
+                return None;
+            }
+            let text = s.span(num_at);
+            let v = number_value(text.slice(s.src))?;
+            let v = if negative { -v } else { v };
+            *slot = Num::new(v, Span::new(s.span(a).start, text.end))?;
+            *i = num_at + 1;
+        }
+        if s.op_byte(*i) != Some(b']') {
+            return None;
+        }
+        *i += 1;
+        Some(())
+    }
+    let close = s.partner(open)?;
+    let mut v: RtValues = Default::default();
+    let mut i = open + 1;
+    group(s, &mut i, &mut v.0)?;
+    for part in [&mut v.1[..], &mut v.2[..], &mut v.3[..]] {
+        if s.op_byte(i) != Some(b',') {
+            return None;
+        }
+        i += 1;
+        group(s, &mut i, part)?;
+    }
+    (i == close).then(|| (Span::new(s.span(open).start, s.span(close).end), v))
+}
+
 /// Cheap shape test: `[[3],[4],[4],[6]]`.
 fn robtarget_shaped(agg: &Agg) -> bool {
     agg.len() == 4
@@ -508,74 +692,146 @@ impl<'a> Builder<'a> {
         t
     }
 
-    fn run(&mut self, s: &Stream<'a>, lines: &LineIndex) {
-        // At most this many robtarget literals: reserving avoids regrowing
-        // (and copying) the large `RobTarget`s.
-        self.found.robtargets.reserve(s.square_opens() / 5);
-        let stmts = statements(s);
-        let mut is_decl = vec![false; stmts.len()];
-        for (k, st) in stmts.iter().enumerate() {
+    /// Reads the statements `stmts` of `s` (and empties `stmts`): module headers and
+    /// declarations now, every other statement (module headers too) later, in
+    /// [`Builder::read_deferred`].
+    fn read_statements(&mut self, s: &Stream<'a>, stmts: &mut Vec<Stmt>, lines: &LineIndex) {
+        for st in stmts.drain(..) {
             if s.is_kw(st.start, "module") {
-                self.module_header(s, st, lines);
-            } else if let Some((decl, name_at, init)) = self.declaration(s, st, lines) {
-                is_decl[k] = true;
+                self.module_header(s, &st, lines);
+            } else if let Some((decl, name_at, init)) = self.declaration(s, &st, lines) {
                 let idx = self.found.decls.len();
                 self.names.insert(s.text(name_at), idx);
+                let list = List::of(&decl.type_name);
+                let at = match list {
+                    List::Rob => self.found.robtargets.len(),
+                    List::Joint => self.found.jointtargets.len(),
+                    List::Tool => self.found.tools.len(),
+                    List::Wobj => self.found.wobjs.len(),
+                } as u32;
                 self.found.decls.push(decl);
-                for v in [
-                    &mut self.rt_of,
-                    &mut self.jt_of,
-                    &mut self.tool_of,
-                    &mut self.wobj_of,
-                ] {
-                    v.push(Vec::new());
-                }
-                self.refs.push(0);
+                self.lits.push(Literals {
+                    start: at,
+                    end: at,
+                    refs: 0,
+                    list,
+                });
                 if let Some((a, b)) = init {
                     self.declaration_literals(s, lines, idx, a, b);
                 }
-            }
-        }
-        for (k, st) in stmts.iter().enumerate() {
-            if is_decl[k] {
                 continue;
             }
-            self.count_references(s, st);
-            // A compact IF (`IF cond MoveL p, v100, fine, tool0;`) carries its instruction
-            // after the condition: handle it from the first move-instruction name on.
-            let compact_if = if s.is_kw(st.start, "if") {
-                (st.start + 1..st.end)
-                    .find(|&i| {
-                        s.ident(i)
-                            .is_some_and(|n| instructions::layout(n).is_some())
-                    })
-                    .map(|i| Stmt {
-                        start: i,
-                        end: st.end,
-                        routine: st.routine.clone(),
-                    })
-            } else {
-                None
+            let routine = match &st.routine {
+                None => NO_ROUTINE,
+                Some(r) => match self.routines.last() {
+                    Some(last) if std::rc::Rc::ptr_eq(last, r) => self.routines.len() as u32 - 1,
+                    _ => {
+                        self.routines.push(r.clone());
+                        self.routines.len() as u32 - 1
+                    }
+                },
             };
-            let consumed = self.instruction(s, compact_if.as_ref().unwrap_or(st), lines);
-            self.assignment(s, st, lines);
-            self.offsets(s, st, lines);
-            self.inline_literals(s, st, lines, &consumed);
+            let span = s.range_span(st.start, st.end);
+            // Sources are at most `u32::MAX` bytes (`build_within`).
+            self.deferred.push(Deferred {
+                start: span.start as u32,
+                end: span.end as u32,
+                routine,
+                after_dot: st.start > 0 && s.is_op(st.start - 1, b"."),
+            });
         }
-        for (d, rts) in self.rt_of.iter().enumerate() {
-            for &r in rts {
-                if let Some(t) = self.found.robtargets.get_mut(r) {
-                    t.references = self.refs[d];
+    }
+
+    /// Reads the statements that are not declarations (instructions, assignments,
+    /// expressions), in source order, once every declaration is known: a move may
+    /// come before the declaration of its target.
+    fn read_deferred(&mut self, src: &'a [u8], lines: &LineIndex) {
+        let deferred = std::mem::take(&mut self.deferred);
+        let routines = std::mem::take(&mut self.routines);
+        let mut s = Stream::empty(src);
+        for d in &deferred {
+            s.clear();
+            let end = d.end as usize;
+            let mut lexer = Lexer::at(src, d.start as usize);
+            let mut next = None;
+            for t in &mut lexer {
+                if t.kind.is_trivia() {
+                    continue;
+                }
+                if t.span.start >= end {
+                    next = Some(t);
+                    break;
+                }
+                s.push(t);
+            }
+            let stmt_end = s.len();
+            // `Offs(`/`RelTool(` is read with its arguments, even when they begin
+            // the next statement (as reading the whole token stream did).
+            if let Some(t) = next
+                && t.kind == TokenKind::Op
+                && t.span.slice(src) == b"("
+                && s.ident(stmt_end.wrapping_sub(1)).is_some_and(|name| {
+                    name.eq_ignore_ascii_case(b"Offs") || name.eq_ignore_ascii_case(b"RelTool")
+                })
+            {
+                s.push(t);
+                while s.open_brackets() > 0 && !s.has_bracket_problem() {
+                    match lexer.next() {
+                        Some(t) if !t.kind.is_trivia() => s.push(t),
+                        Some(_) => {}
+                        None => break,
+                    }
                 }
             }
+            let st = Stmt {
+                start: 0,
+                end: stmt_end,
+                routine: routines.get(d.routine as usize).cloned(),
+            };
+            self.statement(&s, &st, d.after_dot, lines);
         }
-        for (d, jts) in self.jt_of.iter().enumerate() {
-            for &j in jts {
-                if let Some(t) = self.found.jointtargets.get_mut(j) {
-                    t.references = self.refs[d];
+        for l in &self.lits {
+            let (range, refs) = (l.start as usize..l.end as usize, l.refs as usize);
+            match l.list {
+                List::Rob => {
+                    for t in &mut self.found.robtargets[range] {
+                        t.references = refs;
+                    }
                 }
+                List::Joint => {
+                    for t in &mut self.found.jointtargets[range] {
+                        t.references = refs;
+                    }
+                }
+                List::Tool | List::Wobj => {}
             }
         }
+    }
+
+    /// Reads one statement that is not a declaration; `after_dot`: the token before
+    /// it is a `.`.
+    fn statement(&mut self, s: &Stream<'a>, st: &Stmt, after_dot: bool, lines: &LineIndex) {
+        self.count_references(s, st, after_dot);
+        // A compact IF (`IF cond MoveL p, v100, fine, tool0;`) carries its instruction
+        // after the condition: handle it from the first move-instruction name on.
+        let compact_if = if s.is_kw(st.start, "if") {
+            (st.start + 1..st.end)
+                .find(|&i| {
+                    s.ident(i)
+                        .is_some_and(|n| instructions::layout(n).is_some())
+                })
+                .map(|i| Stmt {
+                    start: i,
+                    end: st.end,
+                    routine: st.routine.clone(),
+                })
+        } else {
+            None
+        };
+        let consumed = self.instruction(s, compact_if.as_ref().unwrap_or(st), lines);
+        self.assignment(s, st, lines);
+        self.offsets(s, st, lines);
+        self.inline_literals(s, st, lines, &consumed);
     }
 
     fn module_header(&mut self, s: &Stream<'a>, st: &Stmt, lines: &LineIndex) {
@@ -665,6 +921,16 @@ impl<'a> Builder<'a> {
         let Some(open) = s.whole_group(a, b, b"[") else {
             return;
         };
+        // A scalar robtarget written plainly (nearly all of them): read straight from the
+        // tokens, as the general aggregate walk below would.
+        if self.found.decls[d].dims.is_empty()
+            && self.found.decls[d].type_name == "robtarget"
+            && let Some((span, v)) = plain_robtarget(s, open)
+        {
+            let name = self.found.decls[d].name.clone();
+            self.push_robtarget(lines, span, v, Some(name), None, None, Some(d));
+            return;
+        }
         self.with_aggregate(s, open, |b, agg| {
             let depth = b.found.decls[d].dims.len();
             b.walk_declaration(s, lines, d, agg, depth, &mut Vec::new());
@@ -759,7 +1025,7 @@ impl<'a> Builder<'a> {
             },
             "jointtarget" => {
                 if let Some((robax, extax)) = jointtarget_values(s.src, agg) {
-                    self.jt_of[d].push(self.found.jointtargets.len());
+                    self.lits[d].end = self.found.jointtargets.len() as u32 + 1;
                     self.found.jointtargets.push(JointTarget {
                         name: Some(name),
                         index,
@@ -775,13 +1041,13 @@ impl<'a> Builder<'a> {
             }
             "tooldata" => {
                 if let Some(t) = tooldata(s.src, agg, name, index, d, line) {
-                    self.tool_of[d].push(self.found.tools.len());
+                    self.lits[d].end = self.found.tools.len() as u32 + 1;
                     self.found.tools.push(t);
                 }
             }
             "wobjdata" => {
                 if let Some(w) = wobjdata(s.src, agg, name, index, d, line) {
-                    self.wobj_of[d].push(self.found.wobjs.len());
+                    self.lits[d].end = self.found.wobjs.len() as u32 + 1;
                     self.found.wobjs.push(w);
                 }
             }
@@ -819,7 +1085,7 @@ impl<'a> Builder<'a> {
         let (line, column) = lines.line_col(span.start);
         let idx = self.found.robtargets.len();
         if let Some(d) = declaration {
-            self.rt_of[d].push(idx);
+            self.lits[d].end = idx as u32 + 1;
         }
         self.found.robtargets.push(RobTarget {
             name,
@@ -876,21 +1142,25 @@ impl<'a> Builder<'a> {
 
     /// Counts the references in a statement to declared names, and keeps
     /// what each name resolved to for the rest of the statement.
-    fn count_references(&mut self, s: &Stream<'a>, st: &Stmt) {
+    fn count_references(&mut self, s: &Stream<'a>, st: &Stmt, after_dot: bool) {
         self.statement_names.clear();
         let mut names = std::mem::take(&mut self.statement_names);
         names.start = st.start;
         for i in st.start..st.end {
-            let resolved =
-                if s.kind(i) == Some(TokenKind::Ident) && !s.is_op(i.wrapping_sub(1), b".") {
-                    let d = self.resolve(s, i, &st.routine);
-                    if let Some(d) = d {
-                        self.refs[d] += 1;
-                    }
-                    Some(d)
-                } else {
-                    None
-                };
+            let dot_before = if i == st.start {
+                after_dot
+            } else {
+                s.is_op(i - 1, b".")
+            };
+            let resolved = if s.kind(i) == Some(TokenKind::Ident) && !dot_before {
+                let d = self.resolve(s, i, &st.routine);
+                if let Some(d) = d {
+                    self.lits[d].refs += 1;
+                }
+                Some(d)
+            } else {
+                None
+            };
             names.resolved.push(resolved);
         }
         self.statement_names = names;
@@ -961,34 +1231,45 @@ impl<'a> Builder<'a> {
         TargetRef::Other
     }
 
-    /// Target indices of a declaration selected by an index reference.
+    /// Indices into `list` of the literals of declaration `d` (none when they go to
+    /// another list).
+    fn literals(&self, d: usize, list: List) -> Range<usize> {
+        let l = &self.lits[d];
+        if l.list == list {
+            l.start as usize..l.end as usize
+        } else {
+            0..0
+        }
+    }
+
+    /// Target indices of a declaration (`range`) selected by an index reference.
     fn select<'s>(
         &'s self,
-        list: &[usize],
+        range: Range<usize>,
         index: &IndexRef,
         index_of: impl Fn(usize) -> Option<&'s [usize]>,
-    ) -> Vec<usize> {
+    ) -> Range<usize> {
         match index {
             // The elements of a declaration are listed in index order (lexicographic, as
             // the aggregate is walked): a binary search, not a scan per move.
             IndexRef::Literal(want) => {
                 let want = Some(want.as_slice());
-                let at = list.partition_point(|&i| index_of(i) < want);
-                list[at..]
-                    .iter()
-                    .copied()
-                    .take_while(|&i| index_of(i) == want)
-                    .collect()
+                let at = range.start
+                    + partition_point(range.len(), |k| index_of(range.start + k) < want);
+                let end = at + partition_point(range.end - at, |k| index_of(at + k) == want);
+                at..end
             }
-            _ => list.to_vec(),
+            _ => range,
         }
     }
 
     /// Reads `ConfL \Off|\On` and `ConfJ \Off|\On` into the routine's configuration state.
     fn track_conf_switch(&mut self, s: &Stream<'a>, st: &Stmt, name: &[u8], lines: &LineIndex) {
-        if self.conf.routine.as_deref().map(str::to_ascii_lowercase)
-            != st.routine.as_deref().map(str::to_ascii_lowercase)
-        {
+        let same_routine = match (self.conf.routine.as_deref(), st.routine.as_deref()) {
+            (Some(a), Some(b)) => a.eq_ignore_ascii_case(b),
+            (a, b) => a.is_none() && b.is_none(),
+        };
+        if !same_routine {
             self.conf = ConfState {
                 routine: st.routine.clone(),
                 ..ConfState::default()
@@ -1021,8 +1302,11 @@ impl<'a> Builder<'a> {
 
     /// The `ConfL\Off` / `ConfJ\Off` line in force for a move instruction named `name`.
     fn conf_off_for(&self, name: &[u8]) -> Option<usize> {
-        let lower = name.to_ascii_lowercase();
-        let joint = lower.starts_with(b"movej") || lower.starts_with(b"triggj");
+        let starts = |prefix: &[u8]| {
+            name.get(..prefix.len())
+                .is_some_and(|p| p.eq_ignore_ascii_case(prefix))
+        };
+        let joint = starts(b"movej") || starts(b"triggj");
         if joint {
             self.conf.joint_off_line
         } else {
@@ -1055,7 +1339,8 @@ impl<'a> Builder<'a> {
         } else {
             st.end
         };
-        let args = arguments(s, st.start + 1, end);
+        let mut args = std::mem::take(&mut self.args);
+        arguments_into(s, st.start + 1, end, &mut args);
         let tool = layout
             .tool_index(args.positional.len())
             .and_then(|i| args.positional.get(i))
@@ -1122,7 +1407,7 @@ impl<'a> Builder<'a> {
             && let TargetRef::Named { name_at, index } = self.target_ref(s, a, b)
             && let Some(d) = self.resolve(s, name_at, &st.routine)
         {
-            let sel = self.select(&self.tool_of[d], &index, |i| {
+            let sel = self.select(self.literals(d, List::Tool), &index, |i| {
                 self.found.tools[i].index.as_deref()
             });
             let u = usage(TargetRole::Tool, None, None);
@@ -1134,7 +1419,7 @@ impl<'a> Builder<'a> {
             && let TargetRef::Named { name_at, index } = self.target_ref(s, a, b)
             && let Some(d) = self.resolve(s, name_at, &st.routine)
         {
-            let sel = self.select(&self.wobj_of[d], &index, |i| {
+            let sel = self.select(self.literals(d, List::Wobj), &index, |i| {
                 self.found.wobjs[i].index.as_deref()
             });
             let u = Usage {
@@ -1145,6 +1430,7 @@ impl<'a> Builder<'a> {
                 push_usage(&mut self.found.wobjs[i].usages, u.clone());
             }
         }
+        self.args = args;
         consumed
     }
 
@@ -1156,6 +1442,14 @@ impl<'a> Builder<'a> {
         role: TargetRole,
         usage: Usage,
     ) {
+        // A plain robtarget literal (not a pose, nor a jointtarget): straight from the tokens.
+        if role != TargetRole::JointTarget
+            && let Some((span, v)) = plain_robtarget(s, open)
+        {
+            let i = self.push_robtarget(lines, span, v, None, None, None, None);
+            push_usage(&mut self.found.robtargets[i].usages, usage);
+            return;
+        }
         self.with_aggregate(s, open, |b, agg| {
             b.inline_target_literal(s.src, lines, agg, role, usage);
         });
@@ -1213,22 +1507,24 @@ impl<'a> Builder<'a> {
     ) {
         match self.resolve(s, name_at, &st.routine) {
             Some(d) if self.found.decls[d].type_name == "jointtarget" => {
-                let sel = self.select(&self.jt_of[d], index, |i| {
+                let sel = self.select(self.literals(d, List::Joint), index, |i| {
                     self.found.jointtargets[i].index.as_deref()
                 });
-                if let Some((&last, rest)) = sel.split_last() {
-                    for &i in rest {
+                if !sel.is_empty() {
+                    let last = sel.end - 1;
+                    for i in sel.start..last {
                         push_usage(&mut self.found.jointtargets[i].usages, usage.clone());
                     }
                     push_usage(&mut self.found.jointtargets[last].usages, usage);
                 }
             }
             Some(d) => {
-                let sel = self.select(&self.rt_of[d], index, |i| {
+                let sel = self.select(self.literals(d, List::Rob), index, |i| {
                     self.found.robtargets[i].index.as_deref()
                 });
-                if let Some((&last, rest)) = sel.split_last() {
-                    for &i in rest {
+                if !sel.is_empty() {
+                    let last = sel.end - 1;
+                    for i in sel.start..last {
                         push_usage(&mut self.found.robtargets[i].usages, usage.clone());
                     }
                     push_usage(&mut self.found.robtargets[last].usages, usage);
@@ -1274,9 +1570,10 @@ impl<'a> Builder<'a> {
         if self.found.decls[d].type_name != "robtarget" {
             return;
         }
-        let sel = self.rt_of[d].clone();
-        if let Some((&last, rest)) = sel.split_last() {
-            for &i in rest {
+        let sel = self.literals(d, List::Rob);
+        if !sel.is_empty() {
+            let last = sel.end - 1;
+            for i in sel.start..last {
                 push_usage(&mut self.found.robtargets[i].usages, usage.clone());
             }
             push_usage(&mut self.found.robtargets[last].usages, usage);
@@ -1294,7 +1591,7 @@ impl<'a> Builder<'a> {
         change: RuntimeChange,
     ) {
         if let Some(d) = self.resolve(s, name_at, &st.routine) {
-            let sel = self.select(&self.rt_of[d], index, |i| {
+            let sel = self.select(self.literals(d, List::Rob), index, |i| {
                 self.found.robtargets[i].index.as_deref()
             });
             for i in sel {
@@ -1586,6 +1883,28 @@ fn commented_robtargets(src: &[u8], comments: &[Span]) -> Vec<Span> {
     out
 }
 
+/// How many bytes of `src` are `b` (counted in byte lanes, 255 at a time: vectorised).
+fn count_byte(src: &[u8], b: u8) -> usize {
+    src.chunks(255)
+        .map(|c| usize::from(c.iter().fold(0u8, |n, &x| n + u8::from(x == b))))
+        .sum()
+}
+
+/// The number of leading `k` in `0..n` for which `pred` holds (`pred` must be true on a
+/// prefix, false after it).
+fn partition_point(n: usize, pred: impl Fn(usize) -> bool) -> usize {
+    let (mut lo, mut hi) = (0, n);
+    while lo < hi {
+        let mid = lo + (hi - lo) / 2;
+        if pred(mid) {
+            lo = mid + 1;
+        } else {
+            hi = mid;
+        }
+    }
+    lo
+}
+
 /// True for a plain RAPID identifier (a letter, then letters, digits or `_`).
 fn is_identifier(text: &[u8]) -> bool {
     let mut it = text.iter();
@@ -1596,6 +1915,47 @@ fn is_identifier(text: &[u8]) -> bool {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn count_byte_counts_every_occurrence() {
+        let all = vec![b'['; 1000];
+        assert_eq!(count_byte(&all, b'['), 1000);
+        let mixed: Vec<u8> = (0..10_000u32)
+            .map(|i| if i % 7 == 0 { b'[' } else { b'x' })
+            .collect();
+        assert_eq!(count_byte(&mixed, b'['), 1429);
+        assert_eq!(count_byte(b"", b'['), 0);
+    }
+
+    #[test]
+    fn a_plain_robtarget_reads_as_the_aggregate_walk_reads_it() {
+        let literals: [&[u8]; 9] = [
+            b"[[1,2,3],[1,0,0,0],[0,0,0,0],[9E9,9E9,9E9,9E9,9E9,9E9]]",
+            b"[ [ -1.5 , +2 ,3. ] ,[.5,-0,0,1E-3],[0,-1,0,1], [9E+09,1,2,3,4,-5]]",
+            b"[[1,2,3],[1,0,0,0],[0,0,0,0],[9E9,9E9,9E9,9E9,9E9,9E9],[1]]",
+            b"[[1,2,3,4],[1,0,0,0],[0,0,0,0],[9E9,9E9,9E9,9E9,9E9,9E9]]",
+            b"[[1,2,1e400],[1,0,0,0],[0,0,0,0],[9E9,9E9,9E9,9E9,9E9,9E9]]",
+            b"[[1,2,x],[1,0,0,0],[0,0,0,0],[9E9,9E9,9E9,9E9,9E9,9E9]]",
+            b"[[1,2,--3],[1,0,0,0],[0,0,0,0],[9E9,9E9,9E9,9E9,9E9,9E9]]",
+            b"[[1,2,3],[1,0,0,0],[0,0,0,0],[9E9,9E9,9E9,9E9,9E9]]",
+            b"[[1,2,3],[1,0,0,0],[0,0,0,0],[9E9,9E9,9E9,9E9,9E9,9E9],]",
+        ];
+        let mut plain = 0;
+        for text in literals {
+            let (s, problem) = Stream::new(text, Lexer::new(text), |_| {});
+            assert!(problem.is_none());
+            let mut buf = AggBuf::default();
+            let agg = aggregate(&s, 0, &mut buf);
+            let general = robtarget_values(text, &agg).ok().map(|v| (agg.span, v));
+            let fast = plain_robtarget(&s, 0);
+            if let Some(fast) = fast {
+                plain += 1;
+                assert_eq!(Some(fast), general, "{}", String::from_utf8_lossy(text));
+            }
+        }
+        // The first two are plain; the rest are left to the general walk.
+        assert_eq!(plain, 2);
+    }
 
     #[test]
     fn a_source_beyond_the_limit_is_a_located_error_and_round_trips() {
