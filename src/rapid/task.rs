@@ -31,12 +31,29 @@ type Node = (usize, usize);
 /// carries the usages of the moves that reach it, directly or through other data.
 pub fn link(programs: &mut [Program]) -> LinkReport {
     let mut report = LinkReport::default();
+    // Declarations are numbered densely: module m's declaration d is `first[m] + d`, so the
+    // per-declaration sets below are vectors (no hashing per target, no rehashing).
+    let mut first = Vec::with_capacity(programs.len());
+    let mut nodes = 0;
+    for p in programs.iter() {
+        first.push(nodes);
+        nodes += p.declarations().len();
+    }
+    let node = |(m, d): Node| first[m] + d;
     // Every usage once, in a pool; the sets below hold indices into it, so that a usage that
     // reaches 10^5 literals (a move through an array of names) is not compared 10^5 times
     // with each of the others (quadratic) nor copied into every set.
-    let mut pool = UsagePool::default();
+    let usages: usize = programs
+        .iter()
+        .map(|p| {
+            p.robtargets().iter().map(|t| t.usages.len()).sum::<usize>()
+                + p.declaration_usages().len()
+                + p.unresolved_usages().count()
+        })
+        .sum();
+    let mut pool = UsagePool::with_capacity(usages);
     // Usages each declaration receives from outside its own literals.
-    let mut incoming: HashMap<Node, Vec<u32>, NodeHash> = HashMap::default();
+    let mut incoming: Vec<Vec<u32>> = vec![Vec::new(); nodes];
     {
         let programs: &[Program] = programs;
         // Global names of the task: module-level, not LOCAL (borrowed, compared ignoring case).
@@ -58,14 +75,12 @@ pub fn link(programs: &mut [Program]) -> LinkReport {
             }
         };
         // Usages each declaration has (its literals' own, plus incoming), for propagation.
-        let mut has: HashMap<Node, IdSet, NodeHash> = HashMap::default();
-        let mut edges: HashMap<Node, Vec<Node>, NodeHash> = HashMap::default();
+        let mut has: Vec<IdSet> = std::iter::repeat_with(IdSet::default).take(nodes).collect();
+        let mut edges: HashMap<usize, Vec<usize>, NodeHash> = HashMap::default();
         for (m, p) in programs.iter().enumerate() {
             for t in p.robtargets() {
                 if let Some(d) = t.declaration {
-                    // (An entry for every declaration, even without usages: the map's
-                    // iteration order, which orders the propagation, stays as it was.)
-                    let e = has.entry((m, d)).or_default();
+                    let e = &mut has[node((m, d))];
                     for u in &t.usages {
                         if u.role.is_motion() {
                             e.insert(pool.id(u));
@@ -75,17 +90,18 @@ pub fn link(programs: &mut [Program]) -> LinkReport {
             }
             for (d, u) in p.declaration_usages() {
                 let id = pool.id(u);
-                has.entry((m, *d)).or_default().insert(id);
+                has[node((m, *d))].insert(id);
             }
             for (name, u) in p.unresolved_usages() {
                 if !u.role.is_motion() {
                     continue;
                 }
                 match resolve(m, None, name) {
-                    Some(node) if node.0 != m => {
+                    Some(n) if n.0 != m => {
                         let id = pool.id(u);
-                        if has.entry(node).or_default().insert(id) {
-                            incoming.entry(node).or_default().push(id);
+                        let n = node(n);
+                        if has[n].insert(id) {
+                            incoming[n].push(id);
                         }
                     }
                     Some(_) => {}
@@ -102,34 +118,57 @@ pub fn link(programs: &mut [Program]) -> LinkReport {
                     resolve(m, l.to_decl, &l.to),
                 ) && a != b
                 {
-                    edges.entry(a).or_default().push(b);
+                    edges.entry(node(a)).or_default().push(node(b));
                 }
             }
         }
-        drop(global);
         // Propagate along the edges to a fixed point (only nodes with edges pass usages on).
-        let mut queue: VecDeque<Node> = has
-            .keys()
-            .copied()
-            .filter(|k| edges.contains_key(k))
-            .collect();
-        let mut queued: HashSet<Node, NodeHash> = queue.iter().copied().collect();
+        // The order the propagation starts in orders the usages a literal receives; it is
+        // that of the hash set of the declarations met above, in the order met (what this
+        // function used to iterate), rebuilt only when there are edges.
+        let mut start: Vec<usize> = Vec::new();
+        if !edges.is_empty() {
+            let mut met: HashSet<Node, NodeHash> = HashSet::default();
+            for (m, p) in programs.iter().enumerate() {
+                met.extend(
+                    p.robtargets()
+                        .iter()
+                        .filter_map(|t| t.declaration)
+                        .map(|d| (m, d)),
+                );
+                met.extend(p.declaration_usages().iter().map(|(d, _)| (m, *d)));
+                for (name, u) in p.unresolved_usages() {
+                    if let Some(n) =
+                        resolve(m, None, name).filter(|n| u.role.is_motion() && n.0 != m)
+                    {
+                        met.insert(n);
+                    }
+                }
+            }
+            start.extend(met.into_iter().map(node).filter(|k| edges.contains_key(k)));
+        }
+        drop(global);
+        let mut queued = vec![false; nodes];
+        for &a in &start {
+            queued[a] = true;
+        }
+        let mut queue: VecDeque<usize> = start.into();
         while let Some(a) = queue.pop_front() {
-            queued.remove(&a);
+            queued[a] = false;
             let Some(targets) = edges.get(&a) else {
                 continue;
             };
-            let from = has.get(&a).map(|s| s.order.clone()).unwrap_or_default();
+            let from = has[a].order.clone();
             for &b in targets {
                 let mut changed = false;
-                let e = has.entry(b).or_default();
                 for &u in &from {
-                    if e.insert(u) {
-                        incoming.entry(b).or_default().push(u);
+                    if has[b].insert(u) {
+                        incoming[b].push(u);
                         changed = true;
                     }
                 }
-                if changed && queued.insert(b) {
+                if changed && !queued[b] {
+                    queued[b] = true;
                     queue.push_back(b);
                 }
             }
@@ -139,7 +178,11 @@ pub fn link(programs: &mut [Program]) -> LinkReport {
     for (m, p) in programs.iter_mut().enumerate() {
         let mut adds: Vec<(usize, u32)> = Vec::new();
         for (i, t) in p.robtargets().iter().enumerate() {
-            let Some(incoming) = t.declaration.and_then(|d| incoming.get(&(m, d))) else {
+            let Some(incoming) = t
+                .declaration
+                .map(|d| &incoming[node((m, d))])
+                .filter(|v| !v.is_empty())
+            else {
                 continue;
             };
             let mut own = IdSet::default();
@@ -178,7 +221,6 @@ fn same_usage(a: &Usage, b: &Usage) -> bool {
 const NONE: u32 = u32::MAX;
 
 /// Every distinct usage of the task once.
-#[derive(Default)]
 struct UsagePool {
     usages: Vec<Usage>,
     /// (line, span, role) → the first usage id with that statement and role.
@@ -188,6 +230,15 @@ struct UsagePool {
 }
 
 impl UsagePool {
+    /// A pool with room for `n` usages.
+    fn with_capacity(n: usize) -> UsagePool {
+        UsagePool {
+            usages: Vec::with_capacity(n),
+            ids: HashMap::with_capacity_and_hasher(n, NodeHash::default()),
+            next: Vec::with_capacity(n),
+        }
+    }
+
     fn id(&mut self, u: &Usage) -> u32 {
         let n = self.usages.len() as u32;
         match self.ids.entry((u.line, u.span, u.role)) {
