@@ -2240,6 +2240,22 @@ fn shared_fold_fits(
     Some(folds)
 }
 
+/// The settings of a cross-validation fold's refit of `cal`: its reduced model's parameters,
+/// no table runs, no standard deviations.
+fn fold_options(cal: &Calibration, opts: &CalibrationOptions) -> CalibrationOptions {
+    CalibrationOptions {
+        identify_only: Some(cal.reduced.free.clone()),
+        table_lm: false,
+        // A fold's rows far from its registration are the same rows as the whole fit's.
+        far_row_mm: f64::INFINITY,
+        lm: LmOptions {
+            std_dev: false,
+            ..opts.lm
+        },
+        ..opts.clone()
+    }
+}
+
 /// The held-out figures of `cal` (trained on `train`).
 fn validate(
     cal: &Calibration,
@@ -2271,17 +2287,7 @@ fn validate(
             if k < 2 || n_groups < 2 * k {
                 return Ok(None);
             }
-            let fold_opts = CalibrationOptions {
-                identify_only: Some(cal.reduced.free.clone()),
-                table_lm: false,
-                // A fold's rows far from its registration are the same rows as the whole fit's.
-                far_row_mm: f64::INFINITY,
-                lm: LmOptions {
-                    std_dev: false,
-                    ..opts.lm
-                },
-                ..opts.clone()
-            };
+            let fold_opts = fold_options(cal, opts);
             // Each fold starts from the whole fit's parameters (warm start: the fold's minimum
             // is close to it, so its LM needs fewer iterations from there than from the
             // nominal; it converges to the same minimum).
@@ -2389,16 +2395,7 @@ mod tests {
             let cal = calibrate_poses(&model, &set.view(), &opts).unwrap();
             let (group, _) = pose_groups(&set.joints);
             let k = 5;
-            let fold_opts = CalibrationOptions {
-                identify_only: Some(cal.reduced.free.clone()),
-                table_lm: false,
-                far_row_mm: f64::INFINITY,
-                lm: LmOptions {
-                    std_dev: false,
-                    ..opts.lm
-                },
-                ..opts.clone()
-            };
+            let fold_opts = fold_options(&cal, &opts);
             let shared = shared_fold_fits(&cal, &set, &group, k, &fold_opts).unwrap();
             let mut warm = cal.model.clone();
             warm.nominal = cal.params[..warm.n_params()].to_vec();
