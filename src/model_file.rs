@@ -134,13 +134,22 @@ pub fn model_document(model: &Model) -> Value {
 /// Reads a model or calibration file.
 pub fn load(path: &Path) -> Result<LoadedModel, ModelFileError> {
     let file = path.display().to_string();
-    let text = std::fs::read_to_string(path).map_err(|e| ModelFileError {
-        file: file.clone(),
+    parse_text(&read_text(path, &file)?, &file)
+}
+
+/// The text of the file at `path` (named `file` in messages).
+fn read_text(path: &Path, file: &str) -> Result<String, ModelFileError> {
+    std::fs::read_to_string(path).map_err(|e| ModelFileError {
+        file: file.to_string(),
         key: None,
         message: format!("cannot read the file: {e}"),
-    })?;
-    let doc: Value = serde_json::from_str(&text).map_err(|e| ModelFileError {
-        file: file.clone(),
+    })
+}
+
+/// A model or calibration document from its JSON text ([`load`] without the reading).
+fn parse_text(text: &str, file: &str) -> Result<LoadedModel, ModelFileError> {
+    let doc: Value = serde_json::from_str(text).map_err(|e| ModelFileError {
+        file: file.to_string(),
         key: None,
         message: format!(
             "not valid JSON at line {}, column {}: {e}",
@@ -148,7 +157,7 @@ pub fn load(path: &Path) -> Result<LoadedModel, ModelFileError> {
             e.column()
         ),
     })?;
-    from_document(doc, &file)
+    from_document(doc, file)
 }
 
 /// Builds a model (and the calibration values, if any) from a parsed document.
@@ -802,9 +811,16 @@ impl CalibrationFile {
     /// `joint_limits_deg` …), `parameters` (plausible for the robot), `identified` and
     /// `information_matrix`. Errors name the file and the key.
     pub fn load(path: &Path) -> Result<CalibrationFile, ModelFileError> {
+        Ok(Self::load_with_bytes(path)?.0)
+    }
+
+    /// [`CalibrationFile::load`], also giving the file's bytes, read once: what a caller hashes
+    /// (the compensation mark) is what was parsed.
+    pub fn load_with_bytes(path: &Path) -> Result<(CalibrationFile, Vec<u8>), ModelFileError> {
         let file = path.display().to_string();
-        let loaded = load(path)?;
-        Self::from_loaded(loaded, &file)
+        let text = read_text(path, &file)?;
+        let calibration = Self::from_loaded(parse_text(&text, &file)?, &file)?;
+        Ok((calibration, text.into_bytes()))
     }
 
     /// [`CalibrationFile::load`] on a parsed document.

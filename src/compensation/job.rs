@@ -130,8 +130,8 @@ pub struct Loaded {
     pub robot: String,
     /// Its compensator, with the settings' tolerances.
     pub comp: Compensator,
-    /// The propagation of its uncertainty to the TCP, when the file has an information matrix.
-    pub uncertainty: Option<Uncertainty>,
+    /// The propagation of its uncertainty to the TCP (from the file's information matrix).
+    pub uncertainty: Uncertainty,
     /// The file's bytes (their hash goes into the compensation mark).
     pub file_bytes: Vec<u8>,
 }
@@ -140,9 +140,7 @@ impl Settings {
     /// Reads the calibration at `path` and makes its compensator; a setting that has no
     /// effect with it is a [`Notice::Warning`].
     pub fn load(&self, path: &Path, notice: &mut dyn FnMut(Notice)) -> Result<Loaded, JobError> {
-        let calibration = CalibrationFile::load(path)?;
-        let file_bytes = std::fs::read(path)
-            .map_err(|e| JobError::failed(format!("cannot read {}", path.display()), e))?;
+        let (calibration, file_bytes) = CalibrationFile::load_with_bytes(path)?;
         let (comp, uncertainty) = self.compensator(&calibration, path, notice)?;
         Ok(Loaded {
             robot: calibration.model.name.clone(),
@@ -159,7 +157,7 @@ impl Settings {
         calibration: &CalibrationFile,
         path: &Path,
         notice: &mut dyn FnMut(Notice),
-    ) -> Result<(Compensator, Option<Uncertainty>), JobError> {
+    ) -> Result<(Compensator, Uncertainty), JobError> {
         let file = path.display();
         let model = &calibration.model;
         let comp = Compensator::new(model, &calibration.parameters, self.frame, self.options)
@@ -187,7 +185,7 @@ impl Settings {
                     "{file}: key 'information_matrix.matrix': not positive semi-definite (with the prior it has no covariance); re-run `rapidfix calibrate`, or check the file"
                 ))
             })?;
-        Ok((comp, Some(uncertainty)))
+        Ok((comp, uncertainty))
     }
 
     /// What backup `b` says against compensating its task `task` with a calibration of
@@ -464,13 +462,7 @@ pub fn compensate_tree(
         // whole task as context finds the same as the others would, and copies nothing.
         for (k, path) in task.modules.iter().enumerate() {
             let mut report = pool.install(|| {
-                compensate_program(
-                    &modules[k],
-                    &modules,
-                    &l.comp,
-                    l.uncertainty.as_ref(),
-                    &opts,
-                )
+                compensate_program(&modules[k], &modules, &l.comp, Some(&l.uncertainty), &opts)
             });
             let summary = report.summary();
             failed += summary.failed;
@@ -641,7 +633,7 @@ pub fn compensate_module(
         },
     };
     let cal_path = spec.path.clone();
-    let calibration = CalibrationFile::load(&cal_path)?;
+    let (calibration, cal_bytes) = CalibrationFile::load_with_bytes(&cal_path)?;
     let robot = calibration.model.name.clone();
     let placement = match (&backup, task) {
         (Some(b), Some(t)) => settings.placement(b, t, &robot, true, notice)?,
@@ -736,22 +728,17 @@ pub fn compensate_module(
         .map_err(|e| JobError::failed("cannot start the worker threads".into(), e))?;
     let (program, context) = modules.split_first().expect("the module is first");
     let report =
-        pool.install(|| compensate_program(program, context, &comp, uncertainty.as_ref(), &opts));
+        pool.install(|| compensate_program(program, context, &comp, Some(&uncertainty), &opts));
     let summary = report.summary();
     let failed = summary.failed > 0;
 
     let mut written = None;
     let mut new_output = false;
     if !req.dry_run && (!failed || req.allow_partial) {
-        let cal_bytes =
-            match settings.mark {
-                true => Some(std::fs::read(&cal_path).map_err(|e| {
-                    JobError::failed(format!("cannot read {}", cal_path.display()), e)
-                })?),
-                false => None,
-            };
         let name = file_name_of(program_path);
-        let mark = cal_bytes.as_deref().map(|c| (c, name.as_str()));
+        let mark = settings
+            .mark
+            .then_some((cal_bytes.as_slice(), name.as_str()));
         let bytes = written_module(program, &report, mark)?;
         if req.in_place {
             // The .bak and the module, both or neither.

@@ -582,13 +582,7 @@ mod tests {
         }
         assert_eq!(number_value(b"245E-2"), Some(2.45));
         // The fast path gives exactly what the decimal parser gives.
-        let mut rng_state = 0x9e3779b97f4a7c15u64;
-        let mut next = || {
-            rng_state ^= rng_state << 13;
-            rng_state ^= rng_state >> 7;
-            rng_state ^= rng_state << 17;
-            rng_state
-        };
+        let mut next = super::super::xorshift(0x9e37_79b9_7f4a_7c15);
         let mut fast = 0;
         for _ in 0..200_000 {
             let r = next();

@@ -46,6 +46,17 @@ pub use model::{
 };
 pub use rewrite::{Edit, apply_edits, format_position, format_quaternion, normalize_quaternion};
 
+/// A xorshift64 stream for the randomised unit tests of the RAPID layer (deterministic, seeded).
+#[cfg(test)]
+pub(crate) fn xorshift(mut state: u64) -> impl FnMut() -> u64 {
+    move || {
+        state ^= state << 13;
+        state ^= state >> 7;
+        state ^= state << 17;
+        state
+    }
+}
+
 /// Deepest nesting of brackets (`[` `(` `{`, aggregates and expressions) the parser accepts.
 /// Deeper input is a located [`SyntaxProblem::NestingTooDeep`], found by the bracket matcher
 /// (which keeps its own stack), before anything recurses: no input can overflow the thread's

@@ -901,13 +901,7 @@ mod tests {
             ",",
             "Offs",
         ];
-        let mut state = 0x2545_f491_4f6c_dd1du64;
-        let mut next = || {
-            state ^= state << 13;
-            state ^= state >> 7;
-            state ^= state << 17;
-            state
-        };
+        let mut next = super::super::xorshift(0x2545_f491_4f6c_dd1d);
         let mut balanced = 0;
         for _ in 0..20_000 {
             let len = 1 + next() % 14;
