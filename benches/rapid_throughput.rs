@@ -86,6 +86,8 @@ fn bench(name: &str, bytes: &[u8], runs: usize) {
     let mut alloc_per_byte = 0.0;
     let mut calls_per_kb = 0.0;
     let mut peak_per_byte = 0.0;
+    let mut parse_peak_per_byte = 0.0;
+    let mut model_per_byte = 0.0;
     let mut targets = 0;
     for _ in 0..runs {
         let input = bytes.to_vec();
@@ -98,6 +100,10 @@ fn bench(name: &str, bytes: &[u8], runs: usize) {
         let t0 = Instant::now();
         let (program, _) = rapid::parse_lenient(name, input);
         let parse = t0.elapsed().as_secs_f64();
+        parse_peak_per_byte =
+            (PEAK.load(Ordering::Relaxed) - base + bytes.len()) as f64 / bytes.len() as f64;
+        model_per_byte =
+            (LIVE.load(Ordering::Relaxed) - base + bytes.len()) as f64 / bytes.len() as f64;
         targets = program.robtargets().len();
         let t1 = Instant::now();
         let mut edits = Vec::new();
@@ -130,7 +136,7 @@ fn bench(name: &str, bytes: &[u8], runs: usize) {
         .map(|t| t.0 + t.1)
         .fold(f64::INFINITY, f64::min);
     println!(
-        "{name}: {mb:.2} MB, {targets} robtargets | median of {runs}: parse {:.1} ms = {:.0} MB/s | edits+rewrite {:.1} ms = {:.0} MB/s | parse+rewrite {:.0} MB/s (best {:.0} MB/s) | allocated {:.1} B per input byte ({:.1} allocations per KiB) | peak heap {:.2}× the input (its copy included)",
+        "{name}: {mb:.2} MB, {targets} robtargets | median of {runs}: parse {:.1} ms = {:.0} MB/s | edits+rewrite {:.1} ms = {:.0} MB/s | parse+rewrite {:.0} MB/s (best {:.0} MB/s) | allocated {:.1} B per input byte ({:.1} allocations per KiB) | peak heap {:.2}× the input (its copy included; {:.2}× while parsing, the parsed program {:.2}×)",
         parse * 1e3,
         mb / parse,
         rewrite * 1e3,
@@ -139,7 +145,9 @@ fn bench(name: &str, bytes: &[u8], runs: usize) {
         mb / best,
         alloc_per_byte,
         calls_per_kb,
-        peak_per_byte
+        peak_per_byte,
+        parse_peak_per_byte,
+        model_per_byte
     );
 }
 

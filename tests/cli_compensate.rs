@@ -85,12 +85,8 @@ fn differs_only_in_numbers(src: &[u8], out: &[u8], name: &str) -> usize {
         .robtargets()
         .iter()
         .flat_map(|t| {
-            t.trans
-                .iter()
-                .chain(&t.rot)
-                .chain(&t.robconf)
-                .map(|n| n.span())
-                .collect::<Vec<_>>()
+            // trans, rot and robconf: the first 11 numbers.
+            prog.number_spans(t).expect("literal")[..11].to_vec()
         })
         .collect();
     spans.sort_by_key(|s| s.start);

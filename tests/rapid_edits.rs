@@ -147,8 +147,9 @@ fn negative_sign_belongs_to_the_number() {
     let p = rapid::parse("t", src.to_vec()).expect("parse");
     let t = &p.robtargets()[0];
     assert_eq!(t.trans_values(), [-5.0, 6.0, -2.45]);
-    assert_eq!(p.text(t.trans[0].span()), "- 5");
-    assert_eq!(p.text(t.trans[2].span()), "-245E-2");
+    let spans = p.number_spans(t).expect("literal");
+    assert_eq!(p.text(spans[0]), "- 5");
+    assert_eq!(p.text(spans[2]), "-245E-2");
     let edits = p
         .set_pose_edits(t, [5.0, 6.0, 2.45], [1.0, 0.0, 0.0, 0.0], None)
         .expect("edits");
@@ -238,7 +239,7 @@ fn sample_cell_model() {
     let d = p
         .declarations()
         .iter()
-        .find(|d| d.name == "pNow")
+        .find(|d| &*d.name == "pNow")
         .expect("pNow");
     assert_eq!(d.storage, rapid::Storage::Var);
     assert!(p.warnings(only(&p, "pSkew")).len() == 1);

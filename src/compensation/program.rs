@@ -84,11 +84,11 @@ const EXTAX_NOT_CONNECTED: f64 = 8.99e9;
 /// The connected external axes of a target, as `"a = 1200"` items.
 pub fn connected_external_axes(target: &RobTarget) -> Vec<String> {
     target
-        .extax
+        .extax_values()
         .iter()
         .zip(["a", "b", "c", "d", "e", "f"])
-        .filter(|(n, _)| n.value.abs() < EXTAX_NOT_CONNECTED)
-        .map(|(n, name)| format!("{name} = {}", n.value))
+        .filter(|(v, _)| v.abs() < EXTAX_NOT_CONNECTED)
+        .map(|(v, name)| format!("{name} = {v}"))
         .collect()
 }
 
@@ -1099,7 +1099,7 @@ fn displaced_uses(
         let Some(func) = u.via.as_deref() else {
             continue;
         };
-        let Some(d) = u.displacement_mm else {
+        let Some(&d) = u.displacement_mm.as_deref() else {
             r.warnings.push(format!(
                 "used through {func} at line {} with non-literal offsets: the displaced pose is not checked",
                 u.line

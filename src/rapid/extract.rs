@@ -56,7 +56,8 @@ fn build_within(file: &str, src: Vec<u8>, limit: usize) -> (Program, Vec<RapidEr
             vec![error],
         );
     }
-    let mut lines = LineIndex::from_tokens();
+    let (brackets, line_feeds) = (count_byte(&src, b'['), count_byte(&src, b'\n'));
+    let mut lines = LineIndex::from_tokens(line_feeds + 1);
     let mut lexer = Lexer::new(&src);
     let mut comments = Vec::new();
     let mut problems: Vec<Problem> = Vec::new();
@@ -65,7 +66,7 @@ fn build_within(file: &str, src: Vec<u8>, limit: usize) -> (Program, Vec<RapidEr
         let mut b = Builder::default();
         // At most this many robtarget literals: reserving avoids regrowing
         // (and copying) the large `RobTarget`s.
-        b.found.robtargets.reserve(count_byte(&src, b'[') / 5);
+        b.found.robtargets.reserve(brackets / 5);
         // One statement at a time (or a few: what lies between two top-level
         // `;`): no token stream of the whole file is kept. Declarations are
         // read at once; the other statements (moves, assignments) are kept as
@@ -131,6 +132,7 @@ fn build_within(file: &str, src: Vec<u8>, limit: usize) -> (Program, Vec<RapidEr
     };
     let mut found = found;
     found.shrink();
+    lines.shrink_to_fit();
     let commented = commented_robtargets(&src, &comments);
     problems.sort_by_key(|(s, _)| s.start);
     let errors = problems
@@ -230,6 +232,8 @@ struct Builder<'a> {
     routines: Vec<std::rc::Rc<str>>,
     /// Reused storage for the arguments of an instruction.
     args: Args,
+    /// The routine of the last declaration read in one, and its shared name.
+    routine_name: Option<(std::rc::Rc<str>, Arc<str>)>,
 }
 
 /// Which list of the model a declaration's literals go to.
@@ -280,33 +284,40 @@ struct Deferred {
 #[derive(Default)]
 struct ConfState {
     routine: Option<std::rc::Rc<str>>,
-    linear_off_line: Option<usize>,
-    joint_off_line: Option<usize>,
+    linear_off_line: Option<u32>,
+    joint_off_line: Option<u32>,
 }
 
 /// Declarations by name, compared case-insensitively. Names borrow the
 /// source bytes, so registering one allocates nothing.
 #[derive(Default)]
 struct NameTable<'a> {
-    /// Name → (first, last) declaration of that name.
-    ends: HashMap<Caseless<'a>, (usize, usize), BuildHasherDefault<NameHasher>>,
-    /// Declaration → the next declaration of the same name (`usize::MAX`: none).
-    next: Vec<usize>,
+    /// Name → (first, last) declaration of that name (`u32`: a source of at most
+    /// [`super::model::MAX_SOURCE_BYTES`] holds fewer declarations).
+    ends: HashMap<Caseless<'a>, (u32, u32), BuildHasherDefault<NameHasher>>,
+    /// Declaration → the next declaration of the same name ([`NO_DECL`]: none).
+    next: Vec<u32>,
 }
+
+/// [`NameTable::next`] of the last declaration of a name.
+const NO_DECL: u32 = u32::MAX;
 
 impl<'a> NameTable<'a> {
     /// Registers declaration `decl` (declarations are numbered in order) under `name`.
     fn insert(&mut self, name: &'a [u8], decl: usize) {
+        let Ok(d) = u32::try_from(decl) else {
+            return;
+        };
         if self.next.len() <= decl {
-            self.next.resize(decl + 1, usize::MAX);
+            self.next.resize(decl + 1, NO_DECL);
         }
         match self.ends.get_mut(&Caseless(name)) {
             Some((_, last)) => {
-                self.next[*last] = decl;
-                *last = decl;
+                self.next[*last as usize] = d;
+                *last = d;
             }
             None => {
-                self.ends.insert(Caseless(name), (decl, decl));
+                self.ends.insert(Caseless(name), (d, d));
             }
         }
     }
@@ -314,8 +325,15 @@ impl<'a> NameTable<'a> {
     /// Declarations named `name`, in declaration order (one hash lookup;
     /// the iterator can be cloned to walk them again).
     fn get(&self, name: &'a [u8]) -> impl Iterator<Item = usize> + Clone + '_ {
-        let first = self.ends.get(&Caseless(name)).map(|&(first, _)| first);
-        std::iter::successors(first, |&d| Some(self.next[d]).filter(|&n| n != usize::MAX))
+        let first = self
+            .ends
+            .get(&Caseless(name))
+            .map(|&(first, _)| first as usize);
+        std::iter::successors(first, |&d| {
+            Some(self.next[d])
+                .filter(|&n| n != NO_DECL)
+                .map(|n| n as usize)
+        })
     }
 }
 
@@ -646,6 +664,129 @@ fn plain_robtarget(s: &Stream, open: usize) -> Option<(Span, RtValues)> {
     (i == close).then(|| (Span::new(s.span(open).start, s.span(close).end), v))
 }
 
+/// The spans of the 17 numbers of the robtarget literal at `span` of `src` (its `[` starts a
+/// token), each from its sign (if any) to the end of its digits: the spans [`plain_robtarget`]
+/// and the aggregate walk ([`robtarget_values`]) give, since both accept exactly the tokens
+/// `[[n,n,n],[n,n,n,n],[n,n,n,n],[n,n,n,n,n,n]]` where `n` is a number with an optional sign
+/// (trivia anywhere between). `None` when the text there is not such a literal ending at
+/// `span.end`. Lexes the literal again (no allocation), so a target need not keep 17 spans.
+pub(crate) fn robtarget_number_spans(src: &[u8], span: Span) -> Option<[Span; 17]> {
+    if span.end > src.len() || span.start >= span.end {
+        return None;
+    }
+    compact_number_spans(src, span).or_else(|| lexed_number_spans(src, span))
+}
+
+/// [`robtarget_number_spans`] of a literal written without trivia (`[[1,-2,3],[…` as
+/// generators write them), read byte by byte; `None` for any other text (a space, a comment),
+/// which [`lexed_number_spans`] then reads. The numbers end where the lexer ends them
+/// ([`super::lexer::number_end`]).
+fn compact_number_spans(src: &[u8], span: Span) -> Option<[Span; 17]> {
+    let b = &src[..span.end];
+    let mut i = span.start;
+    let expect = |i: &mut usize, c: u8| {
+        let ok = b.get(*i) == Some(&c);
+        *i += 1;
+        ok
+    };
+    if !expect(&mut i, b'[') {
+        return None;
+    }
+    let mut out = [Span::default(); 17];
+    let mut at = 0;
+    for (g, len) in [3usize, 4, 4, 6].into_iter().enumerate() {
+        if (g > 0 && !expect(&mut i, b',')) || !expect(&mut i, b'[') {
+            return None;
+        }
+        for k in 0..len {
+            if k > 0 && !expect(&mut i, b',') {
+                return None;
+            }
+            let start = i;
+            if matches!(b.get(i), Some(b'-' | b'+')) {
+                i += 1;
+            }
+            let starts_number = match b.get(i) {
+                Some(c) if c.is_ascii_digit() => true,
+                Some(b'.') => b.get(i + 1).is_some_and(u8::is_ascii_digit),
+                _ => false,
+            };
+            if !starts_number {
+                return None;
+            }
+            i = super::lexer::number_end(b, i);
+            out[at] = Span::new(start, i);
+            at += 1;
+        }
+        if !expect(&mut i, b']') {
+            return None;
+        }
+    }
+    (expect(&mut i, b']') && i == span.end).then_some(out)
+}
+
+/// [`robtarget_number_spans`] read from the literal's significant tokens.
+fn lexed_number_spans(src: &[u8], span: Span) -> Option<[Span; 17]> {
+    let mut toks = Lexer::at(&src[..span.end], span.start).filter(|t| !t.kind.is_trivia());
+    let op = |t: Option<super::lexer::Token>, b: u8| {
+        t.is_some_and(|t| t.kind == TokenKind::Op && t.span.slice(src) == [b])
+    };
+    if !op(toks.next(), b'[') {
+        return None;
+    }
+    let mut out = [Span::default(); 17];
+    let mut at = 0;
+    for (g, len) in [3usize, 4, 4, 6].into_iter().enumerate() {
+        if g > 0 && !op(toks.next(), b',') {
+            return None;
+        }
+        if !op(toks.next(), b'[') {
+            return None;
+        }
+        for k in 0..len {
+            let mut t = toks.next()?;
+            if k > 0 {
+                if !(t.kind == TokenKind::Op && t.span.slice(src) == b",") {
+                    return None;
+                }
+                t = toks.next()?;
+            }
+            let start = t.span.start;
+            if t.kind == TokenKind::Op && matches!(t.span.slice(src), b"-" | b"+") {
+                t = toks.next()?;
+            }
+            if t.kind != TokenKind::Number {
+                return None;
+            }
+            out[at] = Span::new(start, t.span.end);
+            at += 1;
+        }
+        if !op(toks.next(), b']') {
+            return None;
+        }
+    }
+    let close = toks.next()?;
+    (close.kind == TokenKind::Op && close.span.slice(src) == b"]" && close.span.end == span.end)
+        .then_some(out)
+}
+
+/// The values of a robtarget literal in the order of [`RobTarget::values`].
+fn robtarget_array(
+    trans: &[Num; 3],
+    rot: &[Num; 4],
+    conf: &[Num; 4],
+    extax: &[Num; 6],
+) -> [f64; 17] {
+    let mut v = [0.0; 17];
+    for (slot, n) in v
+        .iter_mut()
+        .zip(trans.iter().chain(rot).chain(conf).chain(extax))
+    {
+        *slot = n.value;
+    }
+    v
+}
+
 /// Cheap shape test: `[[3],[4],[4],[6]]`.
 fn robtarget_shaped(agg: &Agg) -> bool {
     agg.len() == 4
@@ -855,7 +996,24 @@ impl<'a> Builder<'a> {
     }
 
     /// Recognises `[LOCAL|TASK] CONST|PERS|VAR type name[{dims}] [:= init];`.
-    fn declaration(&self, s: &Stream<'a>, st: &Stmt, lines: &LineIndex) -> Option<DeclarationAt> {
+    /// The shared name of the routine `r` for its declarations (one allocation per routine).
+    fn routine_name(&mut self, r: &std::rc::Rc<str>) -> Arc<str> {
+        match &self.routine_name {
+            Some((rc, name)) if std::rc::Rc::ptr_eq(rc, r) => name.clone(),
+            _ => {
+                let name: Arc<str> = Arc::from(&**r);
+                self.routine_name = Some((r.clone(), name.clone()));
+                name
+            }
+        }
+    }
+
+    fn declaration(
+        &mut self,
+        s: &Stream<'a>,
+        st: &Stmt,
+        lines: &LineIndex,
+    ) -> Option<DeclarationAt> {
         let mut i = st.start;
         let scope = if s.is_kw(i, "local") {
             i += 1;
@@ -877,7 +1035,12 @@ impl<'a> Builder<'a> {
         };
         let type_name = type_name_of(s.ident(i + 1)?);
         let name_at = i + 2;
-        let name = decode_text(s.ident(name_at)?);
+        let ident = s.ident(name_at)?;
+        // Identifiers are ASCII: their text is their bytes (no decoded copy first).
+        let name: Arc<str> = match std::str::from_utf8(ident) {
+            Ok(ascii) if ascii.is_ascii() => Arc::from(ascii),
+            _ => Arc::from(decode_text(ident)),
+        };
         let end = if st.end > st.start && s.is_op(st.end - 1, b";") {
             st.end - 1
         } else {
@@ -902,8 +1065,8 @@ impl<'a> Builder<'a> {
             type_name,
             storage,
             scope,
-            routine: st.routine.as_deref().map(str::to_string),
-            dims,
+            routine: st.routine.as_ref().map(|r| self.routine_name(r)),
+            dims: dims.into_boxed_slice(),
             line: lines.line(s.span(name_at).start),
             span: s.range_span(st.start, st.end),
         };
@@ -991,7 +1154,7 @@ impl<'a> Builder<'a> {
                         self.element_links
                             .insert((d, path.clone()), self.found.links.len());
                         self.found.links.push(DataLink {
-                            from: self.found.decls[d].name.clone(),
+                            from: self.found.decls[d].name.to_string(),
                             from_decl: Some(d),
                             to: decode_text(span.slice(s.src)),
                             to_decl,
@@ -1027,7 +1190,7 @@ impl<'a> Builder<'a> {
                 if let Some((robax, extax)) = jointtarget_values(s.src, agg) {
                     self.lits[d].end = self.found.jointtargets.len() as u32 + 1;
                     self.found.jointtargets.push(JointTarget {
-                        name: Some(name),
+                        name: Some(name.to_string()),
                         index,
                         declaration: Some(d),
                         span: agg.span,
@@ -1040,13 +1203,13 @@ impl<'a> Builder<'a> {
                 }
             }
             "tooldata" => {
-                if let Some(t) = tooldata(s.src, agg, name, index, d, line) {
+                if let Some(t) = tooldata(s.src, agg, name.to_string(), index, d, line) {
                     self.lits[d].end = self.found.tools.len() as u32 + 1;
                     self.found.tools.push(t);
                 }
             }
             "wobjdata" => {
-                if let Some(w) = wobjdata(s.src, agg, name, index, d, line) {
+                if let Some(w) = wobjdata(s.src, agg, name.to_string(), index, d, line) {
                     self.lits[d].end = self.found.wobjs.len() as u32 + 1;
                     self.found.wobjs.push(w);
                 }
@@ -1077,7 +1240,7 @@ impl<'a> Builder<'a> {
         lines: &LineIndex,
         span: Span,
         (trans, rot, robconf, extax): RtValues,
-        name: Option<String>,
+        name: Option<Arc<str>>,
         index: Option<Vec<usize>>,
         member: Option<Vec<usize>>,
         declaration: Option<usize>,
@@ -1089,16 +1252,13 @@ impl<'a> Builder<'a> {
         }
         self.found.robtargets.push(RobTarget {
             name,
-            index,
-            member,
+            index: index.map(Vec::into_boxed_slice),
+            member: member.map(Vec::into_boxed_slice),
             declaration,
             span,
             line,
             column,
-            trans,
-            rot,
-            robconf,
-            extax,
+            values: robtarget_array(&trans, &rot, &robconf, &extax),
             usages: Vec::new(),
             changes: Vec::new(),
             references: 0,
@@ -1294,14 +1454,14 @@ impl<'a> Builder<'a> {
             &mut self.conf.joint_off_line
         };
         if off {
-            *slot = Some(line);
+            *slot = u32::try_from(line).ok();
         } else if on {
             *slot = None;
         }
     }
 
     /// The `ConfL\Off` / `ConfJ\Off` line in force for a move instruction named `name`.
-    fn conf_off_for(&self, name: &[u8]) -> Option<usize> {
+    fn conf_off_for(&self, name: &[u8]) -> Option<u32> {
         let starts = |prefix: &[u8]| {
             name.get(..prefix.len())
                 .is_some_and(|p| p.eq_ignore_ascii_case(prefix))
@@ -1355,18 +1515,19 @@ impl<'a> Builder<'a> {
         let line = lines.line(s.span(st.start).start);
         let tool_text = tool.map(|(a, b)| self.intern(s.range_span(a, b).slice(s.src)));
         let wobj_text = wobj.map(|(a, b)| self.intern(s.range_span(a, b).slice(s.src)));
-        let usage = |role: TargetRole, via: Option<Arc<str>>, displacement_mm| Usage {
-            instruction: instr.clone(),
-            role,
-            line,
-            span: s.range_span(st.start, st.end),
-            tool: tool_text.clone(),
-            wobj: wobj_text.clone(),
-            via,
-            displacement_mm,
-            conf_off_line,
-            synchronised,
-        };
+        let usage =
+            |role: TargetRole, via: Option<Arc<str>>, displacement_mm: Option<[f64; 3]>| Usage {
+                instruction: instr.clone(),
+                role,
+                line,
+                span: s.range_span(st.start, st.end),
+                tool: tool_text.clone(),
+                wobj: wobj_text.clone(),
+                via,
+                displacement_mm: displacement_mm.map(Box::new),
+                conf_off_line,
+                synchronised,
+            };
         for &(pos, role) in layout.targets {
             let Some(&(a, b)) = args.positional.get(pos) else {
                 continue;
@@ -1940,21 +2101,120 @@ mod tests {
             b"[[1,2,3],[1,0,0,0],[0,0,0,0],[9E9,9E9,9E9,9E9,9E9]]",
             b"[[1,2,3],[1,0,0,0],[0,0,0,0],[9E9,9E9,9E9,9E9,9E9,9E9],]",
         ];
-        let mut plain = 0;
+        let (mut plain, mut robtargets) = (0, 0);
         for text in literals {
             let (s, problem) = Stream::new(text, Lexer::new(text), |_| {});
             assert!(problem.is_none());
             let mut buf = AggBuf::default();
             let agg = aggregate(&s, 0, &mut buf);
             let general = robtarget_values(text, &agg).ok().map(|v| (agg.span, v));
+            // The spans read again from the text of a robtarget are the general walk's.
+            if let Some((_, (t, r, c, e))) = &general {
+                let spans: Vec<Span> = t.iter().chain(r).chain(c).chain(e).map(Num::span).collect();
+                assert_eq!(
+                    robtarget_number_spans(text, agg.span).map(|s| s.to_vec()),
+                    Some(spans),
+                    "{}",
+                    String::from_utf8_lossy(text)
+                );
+                robtargets += 1;
+            }
+            // The byte reader, where it reads the literal, reads what the tokens give.
+            if let Some(compact) = compact_number_spans(text, agg.span) {
+                assert_eq!(Some(compact), lexed_number_spans(text, agg.span));
+            }
             let fast = plain_robtarget(&s, 0);
             if let Some(fast) = fast {
                 plain += 1;
                 assert_eq!(Some(fast), general, "{}", String::from_utf8_lossy(text));
             }
         }
-        // The first two are plain; the rest are left to the general walk.
-        assert_eq!(plain, 2);
+        // The first two are plain robtargets; the rest are left to the general walk (and are
+        // not robtargets).
+        assert_eq!((plain, robtargets), (2, 2));
+    }
+
+    /// The corpus modules, as written and with spaces around every `,` (which the byte reader
+    /// of number spans leaves to the lexed one); `None` without shared/ (unless `CI=true`).
+    fn corpus_sources() -> Option<Vec<(String, Vec<u8>)>> {
+        let shared = std::env::var_os("RAPIDFIX_SHARED")
+            .map(std::path::PathBuf::from)
+            .unwrap_or_else(|| {
+                std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared")
+            });
+        let Ok(dir) = std::fs::read_dir(shared.join("rapid_corpus")) else {
+            assert!(
+                std::env::var("CI").as_deref() != Ok("true"),
+                "CI=true but shared/ not found"
+            );
+            eprintln!("skipping: shared/ not found (set RAPIDFIX_SHARED)");
+            return None;
+        };
+        let mut out = Vec::new();
+        for e in dir.flatten() {
+            let name = e.file_name().to_string_lossy().into_owned();
+            if name.ends_with(".tsv") || name.ends_with(".md") {
+                continue;
+            }
+            let src = std::fs::read(e.path()).unwrap();
+            let spaced: Vec<u8> = src
+                .iter()
+                .flat_map(|&b| {
+                    if b == b',' {
+                        vec![b' ', b',', b' ']
+                    } else {
+                        vec![b]
+                    }
+                })
+                .collect();
+            out.push((name.clone(), src));
+            out.push((format!("{name} (spaced)"), spaced));
+        }
+        Some(out)
+    }
+
+    #[test]
+    fn number_spans_read_again_are_the_aggregate_walks_on_the_corpus() {
+        let Some(sources) = corpus_sources() else {
+            return;
+        };
+        let (mut targets, mut compact) = (0, 0);
+        let mut buf = AggBuf::default();
+        for (name, src) in sources {
+            let (p, _) = build(&name, src.clone());
+            for t in p.robtargets() {
+                // The literal's tokens, walked as the parser walks an aggregate.
+                let toks = Lexer::at(&src[..t.span.end], t.span.start);
+                let (s, problem) = Stream::new(&src, toks, |_| {});
+                assert!(problem.is_none(), "{name}: {}", t.label());
+                let agg = aggregate(&s, 0, &mut buf);
+                let (tr, rot, conf, ext) = robtarget_values(&src, &agg).expect("a robtarget");
+                let nums: Vec<Num> = tr
+                    .iter()
+                    .chain(&rot)
+                    .chain(&conf)
+                    .chain(&ext)
+                    .copied()
+                    .collect();
+                let spans = p.number_spans(t).expect("spans");
+                for (k, n) in nums.iter().enumerate() {
+                    assert_eq!(spans[k], n.span(), "{name}: {} number {k}", t.label());
+                    assert_eq!(
+                        t.values()[k].to_bits(),
+                        n.value.to_bits(),
+                        "{name}: {}",
+                        t.label()
+                    );
+                }
+                targets += 1;
+                compact += usize::from(compact_number_spans(&src, t.span).is_some());
+            }
+        }
+        // Both readers are exercised: the corpus as written, and spaced.
+        assert!(
+            targets > 20_000 && compact > 5_000 && targets - compact > 5_000,
+            "{targets} {compact}"
+        );
     }
 
     #[test]
@@ -1971,6 +2231,9 @@ mod tests {
         assert_eq!(p.to_bytes(), src.to_vec());
         let (p, errors) = build_within("big.mod", src.to_vec(), src.len());
         assert!(errors.is_empty());
-        assert_eq!(p.robtargets()[0].trans[2].span().slice(src), b"3");
+        assert_eq!(
+            p.number_spans(&p.robtargets()[0]).unwrap()[2].slice(src),
+            b"3"
+        );
     }
 }

@@ -35,7 +35,7 @@ fn decl_json(program: &Program, d: Option<usize>) -> (Value, Value, Value) {
         Some(d) => (
             json!(d.storage.keyword()),
             json!(format!("{:?}", d.scope).to_uppercase()),
-            json!(d.routine),
+            json!(d.routine.as_deref()),
         ),
         None => (Value::Null, Value::Null, Value::Null),
     }
@@ -45,7 +45,7 @@ fn robtarget_json(program: &Program, t: &RobTarget) -> Value {
     let (storage, scope, routine) = decl_json(program, t.declaration);
     json!({
         "kind": "robtarget",
-        "name": t.name,
+        "name": t.name.as_deref(),
         "index": t.index,
         "member": t.member,
         "file": program.file(),
@@ -55,10 +55,10 @@ fn robtarget_json(program: &Program, t: &RobTarget) -> Value {
         "scope": scope,
         "routine": routine,
         "values": {
-            "trans": nums(&t.trans),
-            "rot": nums(&t.rot),
-            "robconf": nums(&t.robconf),
-            "extax": nums(&t.extax),
+            "trans": t.trans_values(),
+            "rot": t.rot_values(),
+            "robconf": t.robconf_values(),
+            "extax": t.extax_values(),
         },
         "quaternion_norm": t.quaternion_norm(),
         "uses": t.usages.iter().map(usage_json).collect::<Vec<_>>(),
@@ -145,9 +145,9 @@ fn uses_cell(t: &RobTarget) -> String {
 
 fn conf_cell(t: &RobTarget) -> String {
     let c: Vec<String> = t
-        .robconf
+        .robconf_values()
         .iter()
-        .map(|n| crate::rapid::rewrite::format_fixed(n.value, 3))
+        .map(|&v| crate::rapid::rewrite::format_fixed(v, 3))
         .collect();
     format!("[{}]", c.join(","))
 }

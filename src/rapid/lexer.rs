@@ -346,7 +346,7 @@ impl Iterator for Lexer<'_> {
 
 /// End of the number starting at `i`: digits, optional `.digits`, optional
 /// exponent `e[+-]digits` (only taken when a digit follows).
-fn number_end(src: &[u8], mut i: usize) -> usize {
+pub(crate) fn number_end(src: &[u8], mut i: usize) -> usize {
     let n = src.len();
     while i < n && src[i].is_ascii_digit() {
         i += 1;
@@ -468,10 +468,12 @@ fn exact_small_number(t: &[u8]) -> Option<f64> {
 /// Byte offset → (line, column) conversion, built once per file.
 ///
 /// A line ends at `\n`, `\r\n` or a lone `\r`; lines and columns are 1-based
-/// and columns count bytes.
+/// and columns count bytes. Line starts are kept as `u32` (the parser reads sources of at most
+/// [`super::model::MAX_SOURCE_BYTES`]); in a larger text the lines starting past that are not
+/// indexed (their offsets count as on the last line indexed).
 #[derive(Debug, Clone, Default)]
 pub struct LineIndex {
-    starts: Vec<usize>,
+    starts: Vec<u32>,
 }
 
 impl LineIndex {
@@ -480,7 +482,10 @@ impl LineIndex {
         let mut starts = vec![0];
         for (i, &b) in src.iter().enumerate() {
             if b == b'\n' || (b == b'\r' && src.get(i + 1) != Some(&b'\n')) {
-                starts.push(i + 1);
+                let Ok(start) = u32::try_from(i + 1) else {
+                    break;
+                };
+                starts.push(start);
             }
         }
         LineIndex { starts }
@@ -489,8 +494,23 @@ impl LineIndex {
     /// An index to be fed every token of the source in order with
     /// [`LineIndex::add_token`]: the same index as [`LineIndex::new`],
     /// without another pass over the bytes.
-    pub(crate) fn from_tokens() -> LineIndex {
-        LineIndex { starts: vec![0] }
+    /// `lines` is the number of lines expected (room is made for them).
+    pub(crate) fn from_tokens(lines: usize) -> LineIndex {
+        let mut starts = Vec::with_capacity(lines.max(1));
+        starts.push(0);
+        LineIndex { starts }
+    }
+
+    /// Returns the room reserved beyond the lines found.
+    pub(crate) fn shrink_to_fit(&mut self) {
+        self.starts.shrink_to_fit();
+    }
+
+    fn push(&mut self, start: usize) {
+        // Sources the parser reads fit in `u32` (see the type's doc).
+        if let Ok(start) = u32::try_from(start) {
+            self.starts.push(start);
+        }
     }
 
     /// Adds the line starts in token `t` of `src`: after a line break, and
@@ -498,12 +518,12 @@ impl LineIndex {
     /// that can hold one).
     pub(crate) fn add_token(&mut self, src: &[u8], t: Token) {
         match t.kind {
-            TokenKind::Newline => self.starts.push(t.span.end),
+            TokenKind::Newline => self.push(t.span.end),
             TokenKind::Header => {
                 for i in t.span.start..t.span.end.min(src.len()) {
                     let b = src[i];
                     if b == b'\n' || (b == b'\r' && src.get(i + 1) != Some(&b'\n')) {
-                        self.starts.push(i + 1);
+                        self.push(i + 1);
                     }
                 }
             }
@@ -513,8 +533,11 @@ impl LineIndex {
 
     /// 1-based (line, column) of a byte offset.
     pub fn line_col(&self, offset: usize) -> (usize, usize) {
-        let line = self.starts.partition_point(|&s| s <= offset).max(1);
-        let start = self.starts.get(line - 1).copied().unwrap_or(0);
+        let line = self
+            .starts
+            .partition_point(|&s| s as usize <= offset)
+            .max(1);
+        let start = self.starts.get(line - 1).map_or(0, |&s| s as usize);
         (line, offset.saturating_sub(start) + 1)
     }
 
@@ -528,8 +551,7 @@ impl LineIndex {
         let start = self
             .starts
             .get(line.saturating_sub(1))
-            .copied()
-            .unwrap_or(src.len())
+            .map_or(src.len(), |&s| s as usize)
             .min(src.len());
         let mut end = start;
         while end < src.len() && src[end] != b'\n' && src[end] != b'\r' {
@@ -675,7 +697,7 @@ mod tests {
             b"",
         ];
         for src in sources {
-            let mut from_tokens = LineIndex::from_tokens();
+            let mut from_tokens = LineIndex::from_tokens(0);
             for t in lex(src).tokens {
                 from_tokens.add_token(src, t);
             }

@@ -103,18 +103,19 @@ pub enum Dim {
 /// A data declaration `[LOCAL|TASK] CONST|PERS|VAR type name[{dims}] [:= init];`.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Declaration {
-    /// Name as written.
-    pub name: String,
+    /// Name as written (shared with the robtargets it holds).
+    pub name: Arc<str>,
     /// Data type, lower-case (`robtarget`, `tooldata`, …).
     pub type_name: std::borrow::Cow<'static, str>,
     /// CONST/PERS/VAR.
     pub storage: Storage,
     /// LOCAL/TASK/none.
     pub scope: Scope,
-    /// Routine the declaration is in, `None` at module level.
-    pub routine: Option<String>,
+    /// Routine the declaration is in, `None` at module level (shared by the declarations of
+    /// one routine).
+    pub routine: Option<Arc<str>>,
     /// Array dimensions (empty for a scalar).
-    pub dims: Vec<Dim>,
+    pub dims: Box<[Dim]>,
     /// Line of the name.
     pub line: usize,
     /// Span of the whole statement.
@@ -181,11 +182,12 @@ pub struct Usage {
     /// The literal displacement `dx, dy, dz` (mm) of `Offs(p, dx, dy, dz)` or
     /// `RelTool(p, dx, dy, dz)` (without `\Rx`/`\Ry`/`\Rz`); `None` when `via` is `None` or its
     /// arguments are not plain numbers.
-    pub displacement_mm: Option<[f64; 3]>,
+    /// Boxed: few usages have one, and every usage would pay for the room.
+    pub displacement_mm: Option<Box<[f64; 3]>>,
     /// Line of the `ConfL\Off` (linear and circular moves) or `ConfJ\Off` (joint moves) in force
     /// at this instruction, read in source order within its routine: the controller then takes
     /// the solution nearest the current joints and does not enforce the programmed confdata.
-    pub conf_off_line: Option<usize>,
+    pub conf_off_line: Option<u32>,
     /// The move is synchronised with other tasks (MultiMove `\ID:=`).
     pub synchronised: bool,
 }
@@ -285,12 +287,13 @@ pub struct Displacement {
 /// A literal robtarget `[[x,y,z],[q1,q2,q3,q4],[cf1,cf4,cf6,cfx],[eax_a..eax_f]]`.
 #[derive(Debug, Clone, PartialEq)]
 pub struct RobTarget {
-    /// Declared name (`None` for an inline literal in an instruction or expression).
-    pub name: Option<String>,
+    /// Declared name (`None` for an inline literal in an instruction or expression), shared
+    /// with its [`Declaration`] (one allocation per name).
+    pub name: Option<Arc<str>>,
     /// 1-based array index path for an element of an array declaration.
-    pub index: Option<Vec<usize>>,
+    pub index: Option<Box<[usize]>>,
     /// 1-based component path inside a RECORD (non-robtarget) declaration that embeds it.
-    pub member: Option<Vec<usize>>,
+    pub member: Option<Box<[usize]>>,
     /// Index into [`Program::declarations`] of the declaration holding the literal.
     pub declaration: Option<usize>,
     /// Span of the whole literal `[...]`.
@@ -299,14 +302,10 @@ pub struct RobTarget {
     pub line: usize,
     /// Column of the literal's `[`.
     pub column: usize,
-    /// x, y, z in mm.
-    pub trans: [Num; 3],
-    /// Quaternion q1 (w), q2, q3, q4.
-    pub rot: [Num; 4],
-    /// cf1, cf4, cf6, cfx.
-    pub robconf: [Num; 4],
-    /// eax_a … eax_f.
-    pub extax: [Num; 6],
+    /// The 17 numbers as written: x, y, z (mm), q1 (w) … q4, cf1, cf4, cf6, cfx, eax_a … eax_f.
+    /// Their spans are not stored (they would double the size of a target): they are read
+    /// again from the literal's text when needed ([`Program::number_spans`]).
+    pub(crate) values: [f64; 17],
     /// Instructions that use this literal.
     pub usages: Vec<Usage>,
     /// Run-time changes of the target.
@@ -318,7 +317,7 @@ pub struct RobTarget {
 impl RobTarget {
     /// `name`, `name{i,j}` or `<inline>` for messages and tables.
     pub fn label(&self) -> String {
-        let base = self.name.clone().unwrap_or_else(|| "<inline>".into());
+        let base = self.name.as_deref().unwrap_or("<inline>").to_string();
         match &self.index {
             Some(ix) => {
                 let parts: Vec<String> = ix.iter().map(usize::to_string).collect();
@@ -328,38 +327,47 @@ impl RobTarget {
         }
     }
 
+    /// Number of values of a robtarget literal: 3 + 4 + 4 + 6.
+    pub const NUMBERS: usize = 17;
+
+    /// Every value in the order of the literal: `trans`, `rot`, `robconf`, `extax`.
+    pub fn values(&self) -> &[f64; 17] {
+        &self.values
+    }
+
+    /// `values[range]` as an array of `N`.
+    fn part<const N: usize>(&self, first: usize) -> [f64; N] {
+        std::array::from_fn(|k| self.values[first + k])
+    }
+
     /// Translation values.
     pub fn trans_values(&self) -> [f64; 3] {
-        self.trans.map(|n| n.value)
+        self.part(0)
     }
 
     /// Quaternion values (q1 = w first).
     pub fn rot_values(&self) -> [f64; 4] {
-        self.rot.map(|n| n.value)
+        self.part(3)
     }
 
     /// Configuration values cf1, cf4, cf6, cfx.
     pub fn robconf_values(&self) -> [f64; 4] {
-        self.robconf.map(|n| n.value)
+        self.part(7)
     }
 
     /// External axis values.
     pub fn extax_values(&self) -> [f64; 6] {
-        self.extax.map(|n| n.value)
+        self.part(11)
     }
 
     /// Euclidean norm of the quaternion.
     pub fn quaternion_norm(&self) -> f64 {
-        self.rot
-            .iter()
-            .map(|n| n.value * n.value)
-            .sum::<f64>()
-            .sqrt()
+        self.rot_values().iter().map(|v| v * v).sum::<f64>().sqrt()
     }
 
     /// True when the quaternion is the `[0,0,0,0]` "undefined position" placeholder.
     pub fn is_placeholder(&self) -> bool {
-        self.rot.iter().all(|n| n.value == 0.0)
+        self.rot_values().iter().all(|&v| v == 0.0)
     }
 
     /// Distinct (tool, wobj) pairs of the motion usages, in first-use order;
@@ -733,6 +741,13 @@ impl Program {
         super::error::decode_text(span.slice(&self.source))
     }
 
+    /// The spans of the 17 numbers of a robtarget literal of this program, in the order of
+    /// [`RobTarget::values`], each with its sign (`- 5` included whole): read again from the
+    /// literal's text. `None` when `target` is not a literal of this program's source.
+    pub fn number_spans(&self, target: &RobTarget) -> Option<[Span; 17]> {
+        super::extract::robtarget_number_spans(&self.source, target.span)
+    }
+
     /// The declaration of a robtarget, if it is declared.
     pub fn declaration_of(&self, target: &RobTarget) -> Option<&Declaration> {
         target.declaration.and_then(|i| self.declarations.get(i))
@@ -792,5 +807,20 @@ impl Program {
     /// Applies edits to the source (see [`super::rewrite::apply_edits`]).
     pub fn apply(&self, edits: &[super::rewrite::Edit]) -> Result<Vec<u8>, RapidError> {
         super::rewrite::apply_edits(&self.source, edits)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The sizes that make a parsed program about 2× its source on a module of declared
+    /// targets (one declaration and one move each): a target's 17 numbers without their spans,
+    /// `u32` line starts, one name allocation shared by the target and its declaration.
+    #[test]
+    fn a_target_and_its_declaration_stay_small() {
+        assert_eq!(std::mem::size_of::<RobTarget>(), 288);
+        assert_eq!(std::mem::size_of::<Declaration>(), 104);
+        assert_eq!(std::mem::size_of::<Usage>(), 112);
     }
 }

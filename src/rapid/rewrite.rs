@@ -40,16 +40,22 @@ impl Edit {
     }
 }
 
-/// Bytes an [`EditText`] holds without a heap allocation: every number [`fixed_by_integers`]
-/// writes (at most a sign, 16 digits and a point).
-const INLINE_TEXT: usize = 22;
+/// Bytes an [`EditText`] holds without a heap allocation: the numbers of a compensated
+/// target as written (`-1234.567891`, `-0.707106781`: 12 bytes) with room to spare. A longer
+/// text ([`fixed_by_integers`] writes up to a sign, 16 digits and a point) goes to the heap.
+const INLINE_TEXT: usize = 14;
 
 /// The text of an [`Edit`]: short texts (the numbers of a compensated target, 7 to 11 per
-/// target) inline, so an edit is 40 bytes and no allocation; longer ones on the heap.
+/// target) inline, so an edit is 32 bytes and no allocation; longer ones on the heap (boxed
+/// twice so that the rare case does not make every edit larger).
 #[derive(Clone, PartialEq, Eq)]
 enum EditText {
-    Inline { len: u8, bytes: [u8; INLINE_TEXT] },
-    Heap(Box<str>),
+    Inline {
+        len: u8,
+        bytes: [u8; INLINE_TEXT],
+    },
+    #[allow(clippy::box_collection)]
+    Heap(Box<String>),
 }
 
 impl EditText {
@@ -59,7 +65,7 @@ impl EditText {
             EditText::Inline { len, bytes } => {
                 std::str::from_utf8(&bytes[..usize::from(*len)]).unwrap_or_default()
             }
-            EditText::Heap(s) => s,
+            EditText::Heap(s) => s.as_str(),
         }
     }
 }
@@ -72,7 +78,7 @@ impl From<&str> for EditText {
                 bytes[..s.len()].copy_from_slice(s.as_bytes());
                 EditText::Inline { len, bytes }
             }
-            _ => EditText::Heap(s.into()),
+            _ => EditText::Heap(Box::new(s.to_string())),
         }
     }
 }
@@ -87,9 +93,22 @@ impl std::fmt::Debug for EditText {
 /// must lie inside `src` and must not overlap (two empty insertions at the
 /// same offset are also rejected).
 pub fn apply_edits(src: &[u8], edits: &[Edit]) -> Result<Vec<u8>, RapidError> {
+    let key = |e: &Edit| (e.span.start, e.span.end);
+    // Edits of the targets in source order come sorted: then no sorted copy is made.
+    if edits.is_sorted_by_key(key) {
+        return apply_sorted(src, edits.iter());
+    }
     let mut sorted: Vec<&Edit> = edits.iter().collect();
-    sorted.sort_by_key(|e| (e.span.start, e.span.end));
-    let extra: usize = sorted.iter().map(|e| e.text().len()).sum();
+    sorted.sort_by_key(|e| key(e));
+    apply_sorted(src, sorted.into_iter())
+}
+
+/// [`apply_edits`] of edits that come sorted by span.
+fn apply_sorted<'e>(
+    src: &[u8],
+    sorted: impl Iterator<Item = &'e Edit> + Clone,
+) -> Result<Vec<u8>, RapidError> {
+    let extra: usize = sorted.clone().map(|e| e.text().len()).sum();
     let mut out = Vec::with_capacity(src.len() + extra);
     let mut pos = 0;
     let mut prev: Option<Span> = None;
@@ -303,7 +322,7 @@ pub fn normalize_quaternion(q: [f64; 4], reference: [f64; 4]) -> Option<[f64; 4]
 /// An edit for `num` if `new` differs from it at the written precision, and the value the
 /// number's text reads back as afterwards (the edit's text parsed, or the original value when
 /// it keeps its text).
-fn number_edit_read_back(num: &Num, new: f64, decimals: usize) -> (Option<Edit>, f64) {
+fn number_edit_read_back(num: Num, new: f64, decimals: usize) -> (Option<Edit>, f64) {
     let fast = fixed_by_integers(new, decimals)
         // The shortest text reads back as `new` itself.
         .or_else(|| shortest_fixed(new, decimals).map(|text| (EditText::from(text.as_str()), new)));
@@ -349,7 +368,8 @@ impl Program {
 
     /// [`Program::set_pose_edits`], and what each number of the target reads back as after
     /// the edits: `trans`, `rot`, `robconf` in order (the text written, parsed; the original
-    /// value where the text stays).
+    /// value where the text stays). The vector has room for exactly the edits there can be (7,
+    /// or 11 with `robconf`).
     pub(crate) fn set_pose_edits_read_back(
         &self,
         target: &RobTarget,
@@ -357,6 +377,22 @@ impl Program {
         rot: [f64; 4],
         robconf: Option<[i32; 4]>,
     ) -> Result<(Vec<Edit>, [f64; 11]), RapidError> {
+        let mut edits = Vec::with_capacity(if robconf.is_some() { 11 } else { 7 });
+        let read_back = self.set_pose_edits_into(target, trans, rot, robconf, &mut edits)?;
+        Ok((edits, read_back))
+    }
+
+    /// [`Program::set_pose_edits`] appended to `out` (nothing is appended on an error), and
+    /// what each number of the target reads back as after the edits: `trans`, `rot`, `robconf`
+    /// in order (the text written, parsed; the original value where the text stays).
+    pub fn set_pose_edits_into(
+        &self,
+        target: &RobTarget,
+        trans: [f64; 3],
+        rot: [f64; 4],
+        robconf: Option<[i32; 4]>,
+        out: &mut Vec<Edit>,
+    ) -> Result<[f64; 11], RapidError> {
         let loc = || Box::new(self.location(target.span));
         if target.is_placeholder() {
             return Err(RapidError::Placeholder {
@@ -383,35 +419,42 @@ impl Program {
                 value: 0.0,
             }
         })?;
-        let mut edits = Vec::with_capacity(11);
+        let spans = self
+            .number_spans(target)
+            .ok_or(RapidError::EditOutOfBounds {
+                span: target.span,
+                len: self.source.len(),
+            })?;
+        let values = target.values();
+        let num = |k: usize| Num::new(values[k], spans[k]).unwrap_or_default();
         let mut read_back = [0.0; 11];
         let mut at = 0;
         let mut push = |edit: (Option<Edit>, f64)| {
-            edits.extend(edit.0);
+            out.extend(edit.0);
             read_back[at] = edit.1;
             at += 1;
         };
-        for (num, v) in target.trans.iter().zip(trans) {
-            push(number_edit_read_back(num, v, POSITION_DECIMALS));
+        for (k, v) in trans.into_iter().enumerate() {
+            push(number_edit_read_back(num(k), v, POSITION_DECIMALS));
         }
         // A quaternion component that equals the input's own normalised value at the written
         // precision keeps its text (`0.707107` stays, though |q| ≠ 1 in the last digit).
         let q_in = normalize_quaternion(target.rot_values(), target.rot_values());
         let half_step = 0.5 * 10f64.powi(-(QUATERNION_DECIMALS as i32));
-        for (k, (num, v)) in target.rot.iter().zip(q).enumerate() {
+        for (k, v) in q.into_iter().enumerate() {
             if q_in.is_some_and(|qi| (qi[k] - v).abs() <= half_step) {
-                push((None, num.value));
+                push((None, values[3 + k]));
                 continue;
             }
-            push(number_edit_read_back(num, v, QUATERNION_DECIMALS));
+            push(number_edit_read_back(num(3 + k), v, QUATERNION_DECIMALS));
         }
-        for (k, num) in target.robconf.iter().enumerate() {
+        for k in 0..4 {
             match robconf {
-                Some(cf) => push(number_edit_read_back(num, f64::from(cf[k]), 0)),
-                None => push((None, num.value)),
+                Some(cf) => push(number_edit_read_back(num(7 + k), f64::from(cf[k]), 0)),
+                None => push((None, values[7 + k])),
             }
         }
-        Ok((edits, read_back))
+        Ok(read_back)
     }
 
     /// Applies edits built from this program and returns the new file bytes.
@@ -518,12 +561,65 @@ mod tests {
                 );
                 if let Some((text, written)) = fixed_by_integers(v, decimals) {
                     let text = text.as_str();
-                    assert!(matches!(EditText::from(text), EditText::Inline { .. }));
+                    assert_eq!(
+                        matches!(EditText::from(text), EditText::Inline { .. }),
+                        text.len() <= INLINE_TEXT
+                    );
+                    assert_eq!(EditText::from(text).as_str(), text);
                     assert_eq!(text, reference);
                     assert_eq!(Ok(written), text.parse::<f64>(), "{text}");
                 }
             }
         }
+    }
+
+    #[test]
+    fn edits_into_a_vector_are_the_edits_of_set_pose_edits() {
+        let src = b"MODULE m\r\n  CONST robtarget p := [[1,2,3],[1,0,0,0],[0,0,0,0],[9E9,9E9,9E9,9E9,9E9,9E9]];\r\n  CONST robtarget q := [[ 4 , -5 ,6 ],[0,0,0,0],[0,0,0,0],[9E9,9E9,9E9,9E9,9E9,9E9]];\r\nENDMODULE\r\n";
+        let p = crate::rapid::parse("t", src.to_vec()).unwrap();
+        let [a, b] = p.robtargets() else {
+            panic!("two targets")
+        };
+        let mut out = vec![Edit::new(Span::new(0, 0), "!")];
+        let read_back = p
+            .set_pose_edits_into(
+                a,
+                [1.5, 2.0, -3.25],
+                [0.0, 1.0, 0.0, 0.0],
+                Some([0, 1, 0, 0]),
+                &mut out,
+            )
+            .unwrap();
+        let alone = p
+            .set_pose_edits(
+                a,
+                [1.5, 2.0, -3.25],
+                [0.0, 1.0, 0.0, 0.0],
+                Some([0, 1, 0, 0]),
+            )
+            .unwrap();
+        assert_eq!(out[1..], alone[..]);
+        // x, z, q1, q2 and cf4 change; y, q3, q4 and cf1, cf6, cfx keep their text.
+        let texts: Vec<&str> = alone.iter().map(Edit::text).collect();
+        assert_eq!(texts, ["1.5", "-3.25", "0", "1", "1"]);
+        assert_eq!(
+            read_back,
+            [1.5, 2.0, -3.25, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0]
+        );
+        // An error appends nothing.
+        let before = out.len();
+        assert!(
+            p.set_pose_edits_into(b, [1.0; 3], [1.0, 0.0, 0.0, 0.0], None, &mut out)
+                .is_err()
+        );
+        assert_eq!(out.len(), before);
+    }
+
+    #[test]
+    fn an_edit_is_32_bytes() {
+        assert_eq!(std::mem::size_of::<Edit>(), 32);
+        let long = "-1234567890.123456";
+        assert_eq!(Edit::new(Span::new(0, 1), long).text(), long);
     }
 
     #[test]
