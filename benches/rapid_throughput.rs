@@ -3,10 +3,12 @@
 //! Inputs: the largest corpus file (if shared/ is found) and a generated
 //! module with 100,000 named robtargets used by MoveL. For each: best of N
 //! runs of `parse` (lex, parse, extract) and of `set_pose_edits` for every
-//! target + `rewrite`, in MB/s (median of the runs), plus bytes allocated per
-//! input byte and the peak of live heap bytes (a counting global allocator,
-//! over parse + edits + rewrite) and the process peak RSS. The generated module
-//! is 50 MB (`RAPIDFIX_BENCH_MB` sets another size).
+//! target (collected as `compensate` collects them) + `rewrite`, in MB/s (median
+//! of the runs), plus bytes allocated per input byte and the peak of live heap
+//! bytes (a counting global allocator, over parse + edits + rewrite; also the
+//! peak while parsing, the parsed program and the peak until the edits are made)
+//! and the process peak RSS. The generated module is 50 MB (`RAPIDFIX_BENCH_MB`
+//! sets another size).
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::path::PathBuf;
@@ -16,7 +18,8 @@ use std::time::Instant;
 use rapidfix::rapid;
 
 struct Counting;
-/// Bytes requested from the allocator (a `realloc` counts its new size: the bytes it may copy).
+/// Bytes requested from the allocator (a growing `realloc` counts its new size: the bytes it may
+/// copy; a shrinking one counts nothing).
 static ALLOCATED: AtomicUsize = AtomicUsize::new(0);
 /// Allocation calls (alloc + realloc).
 static CALLS: AtomicUsize = AtomicUsize::new(0);
@@ -44,10 +47,16 @@ unsafe impl GlobalAlloc for Counting {
         unsafe { System.dealloc(ptr, layout) }
     }
     unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        ALLOCATED.fetch_add(new_size, Ordering::Relaxed);
         CALLS.fetch_add(1, Ordering::Relaxed);
-        grow_live(new_size);
-        LIVE.fetch_sub(layout.size(), Ordering::Relaxed);
+        if new_size <= layout.size() {
+            // Shrinking (`shrink_to_fit`): glibc splits the block in place (or `mremap`s a
+            // mapped one), so the old and the new size are never live together.
+            LIVE.fetch_sub(layout.size() - new_size, Ordering::Relaxed);
+        } else {
+            ALLOCATED.fetch_add(new_size, Ordering::Relaxed);
+            grow_live(new_size);
+            LIVE.fetch_sub(layout.size(), Ordering::Relaxed);
+        }
         // SAFETY: same contract as the caller's.
         unsafe { System.realloc(ptr, layout, new_size) }
     }
@@ -88,6 +97,7 @@ fn bench(name: &str, bytes: &[u8], runs: usize) {
     let mut peak_per_byte = 0.0;
     let mut parse_peak_per_byte = 0.0;
     let mut model_per_byte = 0.0;
+    let mut edits_peak_per_byte = 0.0;
     let mut targets = 0;
     for _ in 0..runs {
         let input = bytes.to_vec();
@@ -106,13 +116,24 @@ fn bench(name: &str, bytes: &[u8], runs: usize) {
             (LIVE.load(Ordering::Relaxed) - base + bytes.len()) as f64 / bytes.len() as f64;
         targets = program.robtargets().len();
         let t1 = Instant::now();
-        let mut edits = Vec::new();
-        for t in program.robtargets() {
-            let tr = t.trans_values().map(|v| v + 0.001);
-            if let Ok(e) = program.set_pose_edits(t, tr, [0.5, 0.5, 0.5, 0.5], None) {
-                edits.extend(e);
-            }
+        // As `compensation::program::compensate_program` collects them: each target's edits
+        // (a vector of their size), then all moved into one vector of the total size.
+        let per_target: Vec<Vec<rapid::Edit>> = program
+            .robtargets()
+            .iter()
+            .map(|t| {
+                let tr = t.trans_values().map(|v| v + 0.001);
+                program
+                    .set_pose_edits(t, tr, [0.5, 0.5, 0.5, 0.5], None)
+                    .unwrap_or_default()
+            })
+            .collect();
+        let mut edits = Vec::with_capacity(per_target.iter().map(Vec::len).sum());
+        for e in per_target {
+            edits.extend(e);
         }
+        edits_peak_per_byte =
+            (PEAK.load(Ordering::Relaxed) - base + bytes.len()) as f64 / bytes.len() as f64;
         let out = program.rewrite(&edits).expect("rewrite");
         let rewrite = t1.elapsed().as_secs_f64();
         // Everything from the parser's copy of the input to the rewritten bytes.
@@ -136,7 +157,7 @@ fn bench(name: &str, bytes: &[u8], runs: usize) {
         .map(|t| t.0 + t.1)
         .fold(f64::INFINITY, f64::min);
     println!(
-        "{name}: {mb:.2} MB, {targets} robtargets | median of {runs}: parse {:.1} ms = {:.0} MB/s | edits+rewrite {:.1} ms = {:.0} MB/s | parse+rewrite {:.0} MB/s (best {:.0} MB/s) | allocated {:.1} B per input byte ({:.1} allocations per KiB) | peak heap {:.2}× the input (its copy included; {:.2}× while parsing, the parsed program {:.2}×)",
+        "{name}: {mb:.2} MB, {targets} robtargets | median of {runs}: parse {:.1} ms = {:.0} MB/s | edits+rewrite {:.1} ms = {:.0} MB/s | parse+rewrite {:.0} MB/s (best {:.0} MB/s) | allocated {:.1} B per input byte ({:.1} allocations per KiB) | peak heap {:.2}× the input (its copy included; {:.2}× while parsing, the parsed program {:.2}×, {:.2}× until the edits are made)",
         parse * 1e3,
         mb / parse,
         rewrite * 1e3,
@@ -147,7 +168,8 @@ fn bench(name: &str, bytes: &[u8], runs: usize) {
         calls_per_kb,
         peak_per_byte,
         parse_peak_per_byte,
-        model_per_byte
+        model_per_byte,
+        edits_peak_per_byte
     );
 }
 

@@ -27,6 +27,8 @@ W=${4:-/tmp/rapidfix_compare_rapid}
 shift 4 2>/dev/null || shift $#
 EXTRA=("$@")
 SHARED=${RAPIDFIX_SHARED:-$(dirname "$0")/../../../shared}
+# The reports' generation time, pinned (it would differ between two runs a second apart).
+export SOURCE_DATE_EPOCH=1800000000
 rm -rf "$W"
 mkdir -p "$W/in" "$W/old" "$W/new"
 runs=0

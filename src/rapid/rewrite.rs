@@ -59,6 +59,26 @@ enum EditText {
 }
 
 impl EditText {
+    /// The bytes of the text (no UTF-8 check: what [`apply_edits`] copies).
+    fn as_bytes(&self) -> &[u8] {
+        match self {
+            EditText::Inline { len, bytes } => &bytes[..usize::from(*len)],
+            EditText::Heap(s) => s.as_bytes(),
+        }
+    }
+
+    /// The text of ASCII bytes (digits, sign and point), without a UTF-8 check.
+    fn from_ascii(text: &[u8]) -> EditText {
+        match u8::try_from(text.len()) {
+            Ok(len) if text.len() <= INLINE_TEXT && text.is_ascii() => {
+                let mut bytes = [0; INLINE_TEXT];
+                bytes[..text.len()].copy_from_slice(text);
+                EditText::Inline { len, bytes }
+            }
+            _ => EditText::from(String::from_utf8_lossy(text).as_ref()),
+        }
+    }
+
     fn as_str(&self) -> &str {
         match self {
             // Always the bytes of a whole `&str` (see `From`): valid UTF-8.
@@ -108,7 +128,7 @@ fn apply_sorted<'e>(
     src: &[u8],
     sorted: impl Iterator<Item = &'e Edit> + Clone,
 ) -> Result<Vec<u8>, RapidError> {
-    let extra: usize = sorted.clone().map(|e| e.text().len()).sum();
+    let extra: usize = sorted.clone().map(|e| e.text.as_bytes().len()).sum();
     let mut out = Vec::with_capacity(src.len() + extra);
     let mut pos = 0;
     let mut prev: Option<Span> = None;
@@ -128,7 +148,7 @@ fn apply_sorted<'e>(
             });
         }
         out.extend_from_slice(&src[pos..e.span.start]);
-        out.extend_from_slice(e.text().as_bytes());
+        out.extend_from_slice(e.text.as_bytes());
         pos = e.span.end;
         prev = Some(e.span);
     }
@@ -254,7 +274,7 @@ fn fixed_by_integers(v: f64, decimals: usize) -> Option<(EditText, f64)> {
         len += 1 + used;
     }
     // ASCII digits, sign and point only.
-    let text = EditText::from(std::str::from_utf8(&buf[..len]).unwrap_or_default());
+    let text = EditText::from_ascii(&buf[..len]);
     // Both operands are exact in f64 and the division rounds correctly, so
     // this is what parsing the text gives.
     let magnitude = rounded as f64 / scale as f64;
@@ -566,6 +586,7 @@ mod tests {
                         text.len() <= INLINE_TEXT
                     );
                     assert_eq!(EditText::from(text).as_str(), text);
+                    assert!(EditText::from_ascii(text.as_bytes()) == EditText::from(text));
                     assert_eq!(text, reference);
                     assert_eq!(Ok(written), text.parse::<f64>(), "{text}");
                 }
