@@ -3,19 +3,17 @@
 
 use crate::common::{emit, load_model, parse_numbers};
 use crate::import::{ImportArgs, read_pose_file};
-use anyhow::{Context, Result, bail};
+use anyhow::{Context, Result};
 use clap::Args;
-use rapidfix::calibration::{
-    self, CalibrationError, CalibrationOptions, CalibrationRun, HeldOut, PoseSet, RunOptions,
-    TruthSpec, Validation, fold_into_base,
+use rapidfix::calibration::job::{
+    self, ComplianceRequest, ComplianceStage, DataSource, Notice, Request,
 };
-use rapidfix::kinematics::{Model, Pose};
-use rapidfix::simulation::{self, device_frame, table35_truth};
+use rapidfix::calibration::{CalibrationOptions, CalibrationRun, fold_into_base};
+use rapidfix::report;
+use rapidfix::simulation;
 
 use rapidfix::output_guard::{Kind as OutputKind, OutputGuard};
-use rapidfix::{fsutil, measurements, model_file, report};
-use serde_json::{Map, json};
-use sha2::{Digest, Sha256};
+use serde_json::json;
 use std::io::IsTerminal;
 use std::path::PathBuf;
 
@@ -160,12 +158,6 @@ fn outlier_k(s: &str) -> Result<f64, String> {
     }
 }
 
-struct Truth {
-    params: Vec<f64>,
-    device: Pose,
-    label: String,
-}
-
 /// Runs `rapidfix calibrate`.
 pub fn run(a: &CalibrateArgs) -> Result<()> {
     let mut out = String::new();
@@ -221,86 +213,6 @@ pub fn run(a: &CalibrateArgs) -> Result<()> {
     }
     crate::common::check_outputs(&guard)?;
 
-    let mut provenance = Map::new();
-    provenance.insert("rapidfix_version".into(), json!(env!("CARGO_PKG_VERSION")));
-    provenance.insert("model".into(), json!(a.model));
-    // The data: a measurement file, or the embedded default (simulated, truth known).
-    let mut lines: Option<Vec<usize>> = None;
-    let (set, truth, source) = match &a.measurements {
-        None => {
-            let (c, poses_desc) = match &a.poses {
-                Some(p) => {
-                    let c = planned_campaign(&model, p, a.seed)?;
-                    provenance.insert("poses_file".into(), json!(p.display().to_string()));
-                    let d = format!("the {} poses of {}", c.joints.len(), p.display());
-                    (c, d)
-                }
-                None => (
-                    simulation::table35_campaign(&model, a.points, a.seed),
-                    format!("{} random poses", a.points),
-                ),
-            };
-            let first = format!(
-                "No --measurements given: running the embedded default, the simulated {} of SPEC §5 ({}, seed {}, Table 3.5 deviations, noise 0.1173 mm per coordinate).",
-                model.name, poses_desc, a.seed
-            );
-            if a.json {
-                eprintln!("{first}");
-            } else {
-                outln!(out, "{first}");
-            }
-            provenance.insert(
-                "data".into(),
-                json!("embedded default: simulated, Table 3.5 truth"),
-            );
-            provenance.insert("seed".into(), json!(a.seed));
-            let truth = Truth {
-                params: c.truth,
-                device: c.device,
-                label: "Table 3.5".into(),
-            };
-            let set = PoseSet {
-                joints: c.joints,
-                measured: c.measured,
-                ..Default::default()
-            };
-            (set, Some(truth), "embedded default".to_string())
-        }
-        Some(p) => {
-            let bytes = std::fs::read(p).with_context(|| format!("cannot read {}", p.display()))?;
-            provenance.insert("data_file".into(), json!(p.display().to_string()));
-            provenance.insert("data_sha256".into(), json!(hex(&Sha256::digest(&bytes))));
-            let mut m = measurements::parse_bytes_with(bytes, &p.display().to_string(), &import)?;
-            if let Some(line) = crate::import::floor_report(&import, &m.sigma_floored) {
-                eprintln!("rapidfix: {}: {line}", p.display());
-                provenance.insert("std_floor".into(), json!(line));
-            }
-            if !m.ignored_columns.is_empty() {
-                provenance.insert("ignored_columns".into(), json!(m.ignored_columns));
-            }
-            let Some(points) = m.points_mm.take() else {
-                bail!(
-                    "{}: this is a poses file (no x,y,z values); measure the poses first, or simulate them with `rapidfix simulate --poses`",
-                    p.display()
-                );
-            };
-            let truth = match &a.truth {
-                None => None,
-                Some(t) => Some(load_truth(&model, t, a.device_frame.as_deref())?),
-            };
-            lines = Some(m.lines.clone());
-            let set = pose_set(m, points);
-            (set, truth, p.display().to_string())
-        }
-    };
-    // "file:line" of a data row (from 0), for messages.
-    let row_name = |i: usize| -> String {
-        match (&lines, &a.measurements) {
-            (Some(l), Some(p)) if i < l.len() => format!("{}:{}", p.display(), l[i]),
-            _ => format!("{source} row {}", i + 1),
-        }
-    };
-
     let opts = CalibrationOptions {
         lm: rapidfix::identification::LmOptions {
             marquardt_scaling: a.marquardt,
@@ -319,63 +231,43 @@ pub fn run(a: &CalibrateArgs) -> Result<()> {
         outlier_mad: a.outlier_mad,
         ..Default::default()
     };
-    let vq = truth
-        .as_ref()
-        .map(|_| simulation::validation_joints(&model, a.validation_poses, a.seed))
-        .unwrap_or_default();
-    let vdata = match &a.validate {
+    let device_frame = a
+        .device_frame
+        .as_deref()
+        .map(|s| parse_numbers::<6>("--device-frame", s))
+        .transpose()?;
+    let data = match &a.measurements {
+        None => DataSource::Simulated {
+            poses_file: a.poses.as_deref(),
+            points: a.points,
+        },
+        Some(path) => DataSource::File {
+            path,
+            truth: a.truth.as_deref().map(|t| (t, device_frame)),
+        },
+    };
+    let compliance = match &a.compliance {
         None => None,
-        Some(v) => {
-            let mut m = measurements::read_with(v, &import)?;
-            let Some(points) = m.points_mm.take() else {
-                bail!("{}: the validation file has no measured x,y,z", v.display());
-            };
-            if m.orientations.is_some() != set.orientations.is_some() {
-                bail!(
-                    "{}: the validation file {} orientations but the calibration data {}",
-                    v.display(),
-                    if m.orientations.is_some() {
-                        "has"
-                    } else {
-                        "has no"
-                    },
-                    if set.orientations.is_some() {
-                        "has"
-                    } else {
-                        "has none"
-                    }
-                );
-            }
-            provenance.insert("validation_file".into(), json!(v.display().to_string()));
-            Some(pose_set(m, points))
-        }
+        Some(joints) => Some(ComplianceRequest {
+            joints: joints.0.clone(),
+            payload: a.payload,
+            table: crate::common::load_mass_table(&a.model)?,
+        }),
     };
-    let validation = if let Some(f) = a.holdout {
-        Validation::Holdout {
-            fraction: f,
-            seed: a.holdout_seed,
-        }
-    } else if let (Some(v), Some(path)) = (&vdata, &a.validate) {
-        Validation::Data {
-            data: v.view(),
-            label: path.display().to_string(),
-        }
-    } else if let Some(t) = &truth {
-        Validation::Truth(TruthSpec {
-            model: &model,
-            params: &t.params,
-            device: t.device,
-            joints: &vq,
-            label: t.label.clone(),
-        })
-    } else {
-        Validation::Folds(a.folds)
-    };
-    let run_opts = RunOptions {
-        calibration: opts,
-        validation,
+    let request = Request {
+        model: &model,
+        model_label: &a.model,
+        data,
+        import: &import,
+        options: opts,
+        holdout: a.holdout.map(|f| (f, a.holdout_seed)),
+        validate: a.validate.as_deref(),
+        folds: a.folds,
+        validation_poses: a.validation_poses,
+        seed: a.seed,
         average_repeats: a.average_repeats,
         reject_outliers: a.reject_outliers,
+        compliance,
     };
     // Progress on a terminal only (stderr), never in pipes or files.
     let bar = std::io::stderr().is_terminal().then(|| {
@@ -392,155 +284,20 @@ pub fn run(a: &CalibrateArgs) -> Result<()> {
             pb.set_message(msg.to_string());
         }
     };
-    let result = calibration::run_with_progress(&model, &set.view(), &run_opts, &progress);
+    let mut notice = |n: Notice| match n {
+        Notice::Simulated(line) if a.json => eprintln!("{line}"),
+        Notice::Simulated(line) => outln!(out, "{line}"),
+        Notice::Note(line) => eprintln!("rapidfix: {line}"),
+    };
+    let outcome = job::calibrate(&request, &mut notice, &progress);
     if let Some(pb) = &bar {
         pb.finish_and_clear();
     }
-    let result = result.map_err(|e| match e {
-        CalibrationError::FarRows {
-            rows,
-            limit_mm,
-            median_mm,
-            total,
-            outside_limits,
-        } => {
-            let named: Vec<String> = rows
-                .iter()
-                .take(10)
-                .map(|(i, d)| format!("{}: {d:.1} mm", row_name(*i)))
-                .collect();
-            anyhow::anyhow!(
-                "{} of {total} rows lie more than {limit_mm} mm from the registered nominal model (the median row is {median_mm:.2} mm off): {}{}{}",
-                rows.len(),
-                named.join("; "),
-                if rows.len() > 10 {
-                    format!(" … and {} more", rows.len() - 10)
-                } else {
-                    String::new()
-                },
-                calibration::far_rows_advice(
-                    rows.len(),
-                    total,
-                    rows.iter().any(|r| outside_limits.contains(&r.0))
-                )
-            )
-        }
-        e => anyhow::Error::new(e),
-    });
-    let result = result.with_context(|| format!("calibrating from {source}"))?;
-    let compliance = match &a.compliance {
-        None => None,
-        Some(joints) => Some(compliance_stage(a, &joints.0, &model, &result)?),
-    };
-    let cal_with;
-    let cal = match &compliance {
-        Some(c) => {
-            let mut k = result.cal.clone();
-            k.params = c.fit.params.clone();
-            if let Some(info) = &c.fit.information {
-                k.information = Some(info.clone());
-            }
-            cal_with = k;
-            &cal_with
-        }
-        None => &result.cal,
-    };
-    let mut warnings = cal.warnings.clone();
-    warnings.extend(result.warnings.iter().cloned());
-    let outlier_json: Vec<serde_json::Value> = result
-        .outliers
-        .iter()
-        .map(|o| json!({"row": row_name(o.row), "residual_mm": o.residual_mm, "score": o.score}))
-        .collect();
-    for o in result.outliers.iter().take(20) {
-        let w = format!(
-            "outlier: {}: residual {:.3} mm ({:.1} scaled MADs from the median){}",
-            row_name(o.row),
-            o.residual_mm,
-            o.score,
-            if a.reject_outliers { ", rejected" } else { "" }
-        );
-        warnings.push(w);
-    }
-    if result.outliers.len() > 20 {
-        warnings.push(format!(
-            "… {} more outliers (all in the calibration file's 'outliers')",
-            result.outliers.len() - 20
-        ));
-    }
-    if result.merged > 0 {
-        provenance.insert(
-            "average_repeats".into(),
-            json!(format!(
-                "{} rows merged into the means of their poses",
-                result.merged
-            )),
-        );
-    }
-    let validation_json = result
-        .validation
-        .as_ref()
-        .map(validation_value)
-        .unwrap_or_else(|| json!({}));
-
-    let mut extra = Map::new();
-    extra.insert("validation".into(), validation_json.clone());
-    extra.insert("warnings".into(), json!(warnings));
-    extra.insert("outliers".into(), json!(outlier_json));
-    if let Some(b) = &result.before_rejection {
-        extra.insert(
-            "before_outlier_rejection".into(),
-            json!({
-                "residual_mm": b.residual,
-                "identified": b.identified,
-                "validation": b.validation.as_ref().map(validation_value),
-            }),
-        );
-    }
-    extra.insert("unidentified".into(), json!(cal.unidentified));
-    extra.insert("pose_notes".into(), json!(cal.pose_notes));
-    if let Some(w) = &cal.weighting {
-        provenance.insert("weighting".into(), json!(w));
-    }
-    provenance.insert("fit_tool_start".into(), json!(a.fit_tool_start));
-    extra.insert("provenance".into(), serde_json::Value::Object(provenance));
-    let mut doc = model_file::calibration_document(cal, extra);
-    if let Some(c) = &compliance {
-        rapidfix::compliance::write_into(&mut doc, &c.fit, &c.payload_note);
-    }
-    let text = serde_json::to_string_pretty(&doc)? + "\n";
-    let new_output = !a.output.exists();
-    fsutil::write_atomic(&a.output, text.as_bytes())
-        .with_context(|| format!("cannot write {}", a.output.display()))?;
-
-    if let Some(dir) = &a.report {
-        let input = report::calibration::CalibrationInput {
-            cal,
-            data: result.train.view(),
-            source: &source,
-            truth: truth.as_ref().map(|t| report::calibration::Truth {
-                model: &model,
-                params: &t.params,
-                device: t.device,
-                validation: &vq,
-                label: &t.label,
-            }),
-            held_out: result.validation.as_ref(),
-            outliers: result
-                .outliers
-                .iter()
-                .map(|o| (row_name(o.row), o.residual_mm))
-                .collect(),
-        };
-        if let Err(e) = report::calibration::calibration_report(&input).write(dir) {
-            // No partial output: a calibration this run created goes with the failed report.
-            if new_output {
-                let _ = std::fs::remove_file(&a.output);
-            }
-            return Err(anyhow::Error::new(e).context("--report"));
-        }
-    }
-    for w in &warnings {
+    let outcome = outcome?;
+    outcome.write(&a.output, a.report.as_deref())?;
+    let (result, cal, warnings) = (&outcome.run, &outcome.calibration, &outcome.warnings);
+    let compliance = &outcome.compliance;
+    for w in warnings {
         eprintln!("rapidfix: warning: {w}");
     }
     let poses = result.train.joints.len();
@@ -568,8 +325,8 @@ pub fn run(a: &CalibrateArgs) -> Result<()> {
             "orientation_before_deg": cal.before_orientation_deg,
             "orientation_after_deg": cal.after_orientation_deg,
             "weighting": cal.weighting,
-            "validation": validation_json,
-            "outliers": outlier_json,
+            "validation": outcome.validation_json,
+            "outliers": outcome.outliers_json,
             "before_outlier_rejection": result.before_rejection,
             "compliance": compliance.as_ref().map(|c| c.json()),
             "warnings": warnings,
@@ -577,22 +334,23 @@ pub fn run(a: &CalibrateArgs) -> Result<()> {
         outln!(out, "{}", serde_json::to_string_pretty(&summary)?);
         return emit(&out);
     }
-    let truth_dev = truth
+    let truth_dev = outcome
+        .truth
         .as_ref()
         .map(|t| fold_into_base(&model, &t.device.inverse(), &t.params))
         .transpose()?
         .filter(|p| p.len() == cal.params.len());
     print_report(
         &mut out,
-        &result,
+        result,
         poses,
-        &source,
+        &outcome.source,
         truth_dev.as_deref(),
-        &row_name,
+        &|i| outcome.row_name(i),
     );
-    if let Some(c) = &compliance {
+    if let Some(c) = compliance {
         out.push('\n');
-        c.print(&mut out);
+        print_compliance(c, &mut out);
     }
     out.push('\n');
     outln!(out, "wrote {}", a.output.display());
@@ -600,84 +358,6 @@ pub fn run(a: &CalibrateArgs) -> Result<()> {
         outln!(out, "wrote report {}", dir.join("index.html").display());
     }
     emit(&out)
-}
-
-/// The JSON of held-out figures (each an evaluation: position, orientation in degrees).
-fn validation_value(h: &HeldOut) -> serde_json::Value {
-    let mut v = Map::new();
-    v.insert("kind".into(), json!(h.kind));
-    if let Some(e) = &h.before_nominal {
-        v.insert("before_nominal".into(), json!(e));
-    }
-    if let Some(e) = &h.registration_only {
-        v.insert("before_registered".into(), json!(e));
-    }
-    if let Some(e) = &h.base_tool {
-        v.insert("base_and_tool_only".into(), json!(e));
-    }
-    v.insert("after".into(), json!(h.after));
-    if let Some(e) = &h.after_unreduced {
-        v.insert("after_unreduced".into(), json!(e));
-    }
-    serde_json::Value::Object(v)
-}
-
-fn load_truth(model: &Model, spec: &str, device: Option<&str>) -> Result<Truth> {
-    let params = if spec == "table35" {
-        table35_truth(model)
-    } else {
-        let loaded = model_file::load(std::path::Path::new(spec))?;
-        if loaded.model.param_names != model.param_names {
-            bail!(
-                "--truth {spec}: its parameters do not match model '{}'",
-                model.name
-            );
-        }
-        loaded
-            .parameters
-            .with_context(|| format!("--truth {spec}: no 'parameters' key"))?
-    };
-    let device = match device {
-        Some(s) => {
-            let v = parse_numbers::<6>("--device-frame", s)?;
-            device_frame([v[0], v[1], v[2]], [v[3], v[4], v[5]])
-        }
-        None => Pose::identity(),
-    };
-    Ok(Truth {
-        params,
-        device,
-        label: spec.to_string(),
-    })
-}
-
-/// The embedded default's campaign (Table 3.5 truth, default noise, device at the base) on
-/// the joint values of a poses file instead of random poses.
-fn planned_campaign(
-    model: &Model,
-    path: &std::path::Path,
-    seed: u64,
-) -> Result<simulation::Campaign> {
-    let m = measurements::read(path)?;
-    let truth = table35_truth(model);
-    let device = Pose::identity();
-    let measured = simulation::Simulator::new(seed).measure(
-        model,
-        &truth,
-        &m.joints_rad,
-        &simulation::Noise::default(),
-        &device,
-    );
-    Ok(simulation::Campaign {
-        truth,
-        device,
-        joints: m.joints_rad,
-        measured,
-    })
-}
-
-fn hex(bytes: &[u8]) -> String {
-    bytes.iter().map(|b| format!("{b:02x}")).collect()
 }
 
 fn print_report(
@@ -835,18 +515,6 @@ fn deg_line(label: &str, e: &rapidfix::stats::AngleStats) -> String {
     )
 }
 
-/// The rows of a measurement file as the pipeline's data, with its measured positions.
-fn pose_set(m: measurements::Measurements, measured: Vec<nalgebra::Vector3<f64>>) -> PoseSet {
-    PoseSet {
-        joints: m.joints_rad,
-        measured,
-        sigma: m.sigma_mm,
-        orientations: m.orientations,
-        sigma_rot: m.sigma_rot_rad,
-        points: m.point_names,
-    }
-}
-
 /// Joints of `--compliance` (0-based).
 #[derive(Debug, Clone)]
 pub struct ComplianceJoints(Vec<usize>);
@@ -855,190 +523,103 @@ fn compliance_joints(s: &str) -> Result<ComplianceJoints, String> {
     rapidfix::compliance::parse_joints(s).map(ComplianceJoints)
 }
 
-/// The compliance stage's result and its figures for the report.
-struct ComplianceStage {
-    fit: rapidfix::compliance::ComplianceFit,
-    payload_note: String,
-    table_note: String,
-    /// Held-out (hold-out split or validation file): geometric and with compliance, mm.
-    held_out: Option<(rapidfix::stats::ErrorStats, rapidfix::stats::ErrorStats)>,
-}
-
-fn compliance_stage(
-    a: &CalibrateArgs,
-    joints: &[usize],
-    model: &Model,
-    result: &CalibrationRun,
-) -> Result<ComplianceStage> {
-    use rapidfix::compliance::{self, ComplianceOptions, MassTable, Payload};
-    let table = crate::common::load_mass_table(&a.model)?;
-    let payload = a.payload.unwrap_or(Payload::NONE);
-    let payload_note = match a.payload {
-        Some(p) => format!("measuring payload {} (--payload)", p.describe()),
-        None => "measuring payload 0 kg (default; --payload kg,cx,cy,cz gives the reflector's)"
-            .to_string(),
-    };
-    let table_note = match &table {
-        Some(MassTable {
-            source, estimated, ..
-        }) => format!(
-            "gravity torques from the mass table{}: {source}",
-            if *estimated { " (estimated)" } else { "" }
-        ),
-        None => format!(
-            "model '{}' has no mass table (link_masses): a torque basis of unit weights; it calibrates but cannot transfer to another payload",
-            model.name
-        ),
-    };
-    let cal = &result.cal;
-    let opts = ComplianceOptions {
-        joints: joints.to_vec(),
-        payload,
-        folds: a.folds,
-        mm_per_rad: a.mm_per_rad,
-        weight_by_std: a.weight_by_std,
-        lm: rapidfix::identification::LmOptions {
-            marquardt_scaling: a.marquardt,
-            ..Default::default()
-        },
-    };
-    let fit = compliance::fit(cal, &result.train.view(), table.as_ref(), &opts)
-        .context("--compliance")?;
-    let held_out = result.test.as_ref().map(|t| {
-        let v = t.view();
-        (
-            compliance::held_out(&cal.model, &cal.params, None, &v, &payload),
-            compliance::held_out(
-                &cal.model,
-                &fit.params,
-                fit.calibrated.as_ref(),
-                &v,
-                &payload,
-            ),
-        )
-    });
-    Ok(ComplianceStage {
-        fit,
-        payload_note,
-        table_note,
-        held_out,
-    })
-}
-
-impl ComplianceStage {
-    fn print(&self, out: &mut String) {
-        let f = &self.fit;
-        let names: Vec<String> = f.requested.terms.iter().map(|t| t.name.clone()).collect();
-        outln!(out, "Joint compliance ({}):", names.join(", "));
-        outln!(out, "  {}", self.table_note);
-        outln!(out, "  {}", self.payload_note);
-        if f.folds == 0 {
-            outln!(
-                out,
-                "  too few distinct poses for {}-fold cross-validation: no coefficient admitted",
-                f.cv.len().max(2)
-            );
-        } else {
-            outln!(
-                out,
-                "  admission: {}-fold cross-validation over distinct poses (held-out RMS / max, mm)",
-                f.folds
-            );
-            for r in &f.cv {
-                let label = if r.joints.is_empty() {
-                    "geometric only".to_string()
-                } else {
-                    format!(
-                        "+ {}",
-                        r.joints
-                            .iter()
-                            .map(|j| format!("j{j}"))
-                            .collect::<Vec<_>>()
-                            .join(", ")
-                    )
-                };
-                outln!(
-                    out,
-                    "    {label:<16} {:.4} / {:.4}{}",
-                    r.held_out.rms_mm,
-                    r.held_out.max_mm,
-                    if r.chosen { "   <- chosen" } else { "" }
-                );
-            }
-        }
-        let all: Vec<String> = f
-            .all_terms
-            .iter()
-            .map(|(n, c, s)| match s {
-                Some(s) => format!("{n} = {c:.3e} ± {s:.2e} ({:.1}σ)", c.abs() / s),
-                None => format!("{n} = {c:.3e}"),
-            })
-            .collect();
+/// The compliance stage's part of the text report.
+fn print_compliance(stage: &ComplianceStage, out: &mut String) {
+    let f = &stage.fit;
+    let names: Vec<String> = f.requested.terms.iter().map(|t| t.name.clone()).collect();
+    outln!(out, "Joint compliance ({}):", names.join(", "));
+    outln!(out, "  {}", stage.table_note);
+    outln!(out, "  {}", stage.payload_note);
+    if f.folds == 0 {
         outln!(
             out,
-            "  all requested terms fitted together: {}",
-            all.join(", ")
+            "  too few distinct poses for {}-fold cross-validation: no coefficient admitted",
+            f.cv.len().max(2)
         );
-        match &f.calibrated {
-            None => outln!(
-                out,
-                "  no compliance coefficient admitted (cross-validation does not say it helps): the calibration is geometric only"
-            ),
-            Some(c) => {
-                for ((t, v), s) in c.model.terms.iter().zip(&c.coefficients).zip(&c.std_dev) {
-                    let sd = s.map(|s| format!(" ± {s:.3e}")).unwrap_or_default();
-                    if t.point.is_none() && *v <= 0.0 {
-                        outln!(
-                            out,
-                            "  {} = {v:.4e}{sd} rad/(N·m) (1σ): negative, not a physical compliance; it absorbs another gravity-correlated error",
-                            t.name
-                        );
-                    } else if t.point.is_none() {
-                        let (k, ks) = rapidfix::compliance::stiffness(*v, *s);
-                        let ks = ks.map(|s| format!(" ± {s:.3e}")).unwrap_or_default();
-                        outln!(
-                            out,
-                            "  {} = {v:.4e}{sd} rad/(N·m) (1σ): stiffness 1/{} = {k:.4e}{ks} N·m/rad",
-                            t.name,
-                            t.name
-                        );
-                    } else {
-                        outln!(out, "  {} = {v:.4e}{sd} rad/(N·m) (1σ)", t.name);
-                    }
-                }
-                outln!(
-                    out,
-                    "  training residual RMS: geometric {:.4} mm, with compliance {:.4} mm",
-                    f.residual_geometric.rms_mm,
-                    f.residual.rms_mm
-                );
-            }
-        }
-        if let Some((g, c)) = &self.held_out {
+    } else {
+        outln!(
+            out,
+            "  admission: {}-fold cross-validation over distinct poses (held-out RMS / max, mm)",
+            f.folds
+        );
+        for r in &f.cv {
+            let label = if r.joints.is_empty() {
+                "geometric only".to_string()
+            } else {
+                format!(
+                    "+ {}",
+                    r.joints
+                        .iter()
+                        .map(|j| format!("j{j}"))
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                )
+            };
             outln!(
                 out,
-                "  held-out (RMS / max): geometric {:.4} / {:.4} mm, with compliance {:.4} / {:.4} mm",
-                g.rms_mm,
-                g.max_mm,
-                c.rms_mm,
-                c.max_mm
+                "    {label:<16} {:.4} / {:.4}{}",
+                r.held_out.rms_mm,
+                r.held_out.max_mm,
+                if r.chosen { "   <- chosen" } else { "" }
             );
         }
     }
-
-    fn json(&self) -> serde_json::Value {
-        let f = &self.fit;
-        json!({
-            "requested": f.requested.terms.iter().map(|t| t.name.clone()).collect::<Vec<_>>(),
-            "torques": self.table_note,
-            "payload": self.payload_note,
-            "folds": f.folds,
-            "table": f.cv,
-            "admitted": f.calibrated.as_ref().map(|c| c.to_json()),
-            "residual_geometric_mm": f.residual_geometric,
-            "residual_mm": f.residual,
-            "held_out_geometric_mm": self.held_out.as_ref().map(|h| h.0),
-            "held_out_mm": self.held_out.as_ref().map(|h| h.1),
+    let all: Vec<String> = f
+        .all_terms
+        .iter()
+        .map(|(n, c, s)| match s {
+            Some(s) => format!("{n} = {c:.3e} ± {s:.2e} ({:.1}σ)", c.abs() / s),
+            None => format!("{n} = {c:.3e}"),
         })
+        .collect();
+    outln!(
+        out,
+        "  all requested terms fitted together: {}",
+        all.join(", ")
+    );
+    match &f.calibrated {
+        None => outln!(
+            out,
+            "  no compliance coefficient admitted (cross-validation does not say it helps): the calibration is geometric only"
+        ),
+        Some(c) => {
+            for ((t, v), s) in c.model.terms.iter().zip(&c.coefficients).zip(&c.std_dev) {
+                let sd = s.map(|s| format!(" ± {s:.3e}")).unwrap_or_default();
+                if t.point.is_none() && *v <= 0.0 {
+                    outln!(
+                        out,
+                        "  {} = {v:.4e}{sd} rad/(N·m) (1σ): negative, not a physical compliance; it absorbs another gravity-correlated error",
+                        t.name
+                    );
+                } else if t.point.is_none() {
+                    let (k, ks) = rapidfix::compliance::stiffness(*v, *s);
+                    let ks = ks.map(|s| format!(" ± {s:.3e}")).unwrap_or_default();
+                    outln!(
+                        out,
+                        "  {} = {v:.4e}{sd} rad/(N·m) (1σ): stiffness 1/{} = {k:.4e}{ks} N·m/rad",
+                        t.name,
+                        t.name
+                    );
+                } else {
+                    outln!(out, "  {} = {v:.4e}{sd} rad/(N·m) (1σ)", t.name);
+                }
+            }
+            outln!(
+                out,
+                "  training residual RMS: geometric {:.4} mm, with compliance {:.4} mm",
+                f.residual_geometric.rms_mm,
+                f.residual.rms_mm
+            );
+        }
+    }
+    if let Some((g, c)) = &stage.held_out {
+        outln!(
+            out,
+            "  held-out (RMS / max): geometric {:.4} / {:.4} mm, with compliance {:.4} / {:.4} mm",
+            g.rms_mm,
+            g.max_mm,
+            c.rms_mm,
+            c.max_mm
+        );
     }
 }

@@ -8,7 +8,7 @@ use nalgebra::{Matrix3, Vector3};
 use rapidfix::kinematics::{Pose, nearest_rotation};
 use rapidfix::measurements::{
     AngleUnit, Delimiter, Deviation, ImportOptions, LengthUnit, RotationFormat, SIGMA_RANGE_MM,
-    SIGMA_ROT_RANGE_RAD, SigmaFloored, parse_column_map,
+    SIGMA_ROT_RANGE_RAD, parse_column_map,
 };
 use std::path::Path;
 
@@ -227,27 +227,4 @@ pub fn read_pose_file(path: &Path) -> Result<Pose> {
         r: fixed,
         t: Vector3::new(v[3], v[7], v[11]),
     })
-}
-
-/// The `--std-floor` report line: how many σ were raised to the floor, or `None` without one.
-pub fn floor_report(opts: &ImportOptions, f: &SigmaFloored) -> Option<String> {
-    let mm = opts.std_floor_mm?;
-    if f.position_total == 0 && f.orientation_total == 0 {
-        return Some(
-            "--std-floor: the file has no standard deviations (sx,sy,sz or srx,sry,srz): nothing to raise"
-                .into(),
-        );
-    }
-    let mut s = format!(
-        "--std-floor: raised {} of {} position standard deviations to {mm} mm",
-        f.position, f.position_total
-    );
-    if f.orientation_total > 0 {
-        let rad = opts.std_floor_rad.unwrap_or(mm);
-        s.push_str(&format!(
-            ", {} of {} orientation standard deviations to {rad:e} rad",
-            f.orientation, f.orientation_total
-        ));
-    }
-    Some(s)
 }

@@ -25,6 +25,8 @@
 //! (alternating Kabsch and linear least squares), and with orientation data it starts the tool
 //! orientation at the least-squares rotation between predicted and measured orientations.
 
+pub mod job;
+
 use crate::identifiability::analyse_pose_keeping;
 use crate::identifiability::{Analysis, AnalysisOptions};
 use crate::identification::{
