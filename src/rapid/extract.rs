@@ -674,14 +674,24 @@ pub(crate) fn robtarget_number_spans(src: &[u8], span: Span) -> Option<[Span; 17
     if span.end > src.len() || span.start >= span.end {
         return None;
     }
-    compact_number_spans(src, span).or_else(|| lexed_number_spans(src, span))
+    compact_number_spans(src, span, 17).or_else(|| lexed_number_spans(src, span))
+}
+
+/// The spans of the first `count` numbers of the robtarget literal at `span` (the others are
+/// left empty): [`robtarget_number_spans`] without reading further than needed where the
+/// literal is written compactly (the rest of such a literal is not checked).
+pub(crate) fn first_number_spans(src: &[u8], span: Span, count: usize) -> Option<[Span; 17]> {
+    if span.end > src.len() || span.start >= span.end {
+        return None;
+    }
+    compact_number_spans(src, span, count).or_else(|| lexed_number_spans(src, span))
 }
 
 /// [`robtarget_number_spans`] of a literal written without trivia (`[[1,-2,3],[…` as
 /// generators write them), read byte by byte; `None` for any other text (a space, a comment),
 /// which [`lexed_number_spans`] then reads. The numbers end where the lexer ends them
 /// ([`super::lexer::number_end`]).
-fn compact_number_spans(src: &[u8], span: Span) -> Option<[Span; 17]> {
+fn compact_number_spans(src: &[u8], span: Span, count: usize) -> Option<[Span; 17]> {
     let b = &src[..span.end];
     let mut i = span.start;
     let expect = |i: &mut usize, c: u8| {
@@ -717,6 +727,9 @@ fn compact_number_spans(src: &[u8], span: Span) -> Option<[Span; 17]> {
             i = super::lexer::number_end(b, i);
             out[at] = Span::new(start, i);
             at += 1;
+            if at == count && count < 17 {
+                return Some(out);
+            }
         }
         if !expect(&mut i, b']') {
             return None;
@@ -2120,8 +2133,10 @@ mod tests {
                 robtargets += 1;
             }
             // The byte reader, where it reads the literal, reads what the tokens give.
-            if let Some(compact) = compact_number_spans(text, agg.span) {
+            if let Some(compact) = compact_number_spans(text, agg.span, 17) {
                 assert_eq!(Some(compact), lexed_number_spans(text, agg.span));
+                let first = first_number_spans(text, agg.span, 7).unwrap();
+                assert_eq!(first[..7], compact[..7]);
             }
             let fast = plain_robtarget(&s, 0);
             if let Some(fast) = fast {
@@ -2207,7 +2222,9 @@ mod tests {
                     );
                 }
                 targets += 1;
-                compact += usize::from(compact_number_spans(&src, t.span).is_some());
+                compact += usize::from(compact_number_spans(&src, t.span, 17).is_some());
+                let first = first_number_spans(&src, t.span, 11).expect("spans");
+                assert_eq!(first[..11], spans[..11], "{name}: {}", t.label());
             }
         }
         // Both readers are exercised: the corpus as written, and spaced.

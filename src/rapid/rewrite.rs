@@ -439,12 +439,14 @@ impl Program {
                 value: 0.0,
             }
         })?;
-        let spans = self
-            .number_spans(target)
-            .ok_or(RapidError::EditOutOfBounds {
+        // The spans of the numbers that may be edited: trans, rot and (when given) robconf.
+        let needed = if robconf.is_some() { 11 } else { 7 };
+        let spans = super::extract::first_number_spans(&self.source, target.span, needed).ok_or(
+            RapidError::EditOutOfBounds {
                 span: target.span,
                 len: self.source.len(),
-            })?;
+            },
+        )?;
         let values = target.values();
         let num = |k: usize| Num::new(values[k], spans[k]).unwrap_or_default();
         let mut read_back = [0.0; 11];
