@@ -569,9 +569,9 @@ impl fmt::Display for Warning {
 /// Uses of names a program does not declare: the names in one text (no allocation per name).
 #[derive(Debug, Clone, Default)]
 pub(crate) struct Unresolved {
-    names: String,
+    pub(crate) names: String,
     /// (end of the name in `names`, usage); a name starts where the previous one ends.
-    usages: Vec<(usize, Usage)>,
+    pub(crate) usages: Vec<(usize, Usage)>,
 }
 
 impl Unresolved {
@@ -697,7 +697,9 @@ impl Program {
     }
 
     /// Uses of names not declared in this file (e.g. targets in another module),
-    /// as (name, usage).
+    /// as (name, usage). [`crate::rapid::task::link`] moves the moves it hands on to another
+    /// module's targets out of this list (they are then among those targets' usages); what
+    /// stays is what the task does not resolve.
     pub fn unresolved_usages(&self) -> impl Iterator<Item = (&str, &Usage)> + '_ {
         self.unresolved.iter()
     }

@@ -11,7 +11,7 @@
 //! fixed point, so chains of assignments are followed (and cycles end).
 
 use super::extract::{Caseless, NameHasher};
-use super::model::{Program, Scope, Usage};
+use super::model::{Program, Scope, Unresolved, Usage};
 use std::collections::{HashMap, HashSet, VecDeque};
 use std::hash::BuildHasherDefault;
 
@@ -54,24 +54,37 @@ pub fn link(programs: &mut [Program]) -> LinkReport {
     let mut pool = UsagePool::with_capacity(usages);
     // Usages each declaration receives from outside its own literals.
     let mut incoming: Vec<Vec<u32>> = vec![Vec::new(); nodes];
+    // The modules' unresolved usages: those handed on to another module's declaration move
+    // into the pool (and at the end onto the targets), so a task's moves are held once, not
+    // twice; the rest go back. `met` keeps, per module, the declarations the handed-on ones
+    // reached, in order (for the propagation's start order below).
+    let mut unresolved: Vec<Unresolved> = programs
+        .iter_mut()
+        .map(|p| std::mem::take(&mut p.unresolved))
+        .collect();
+    let mut reached: Vec<Vec<Node>> = Vec::with_capacity(programs.len());
     {
         let programs: &[Program] = programs;
         // Global names of the task: module-level, not LOCAL (borrowed, compared ignoring case).
-        let mut global: HashMap<Caseless<'_>, Node, BuildHasherDefault<NameHasher>> =
+        // (The value is the module index and the declaration index, 4 bytes each: the map
+        // holds every module-level declaration of the task.)
+        let mut global: HashMap<Caseless<'_>, (u32, u32), BuildHasherDefault<NameHasher>> =
             HashMap::default();
         for (m, p) in programs.iter().enumerate() {
             for (d, decl) in p.declarations().iter().enumerate() {
                 if decl.routine.is_none() && decl.scope != Scope::Local {
                     global
                         .entry(Caseless(decl.name.as_bytes()))
-                        .or_insert((m, d));
+                        .or_insert((m as u32, d as u32));
                 }
             }
         }
         let resolve = |m: usize, decl: Option<usize>, name: &str| -> Option<Node> {
             match decl {
                 Some(d) => Some((m, d)),
-                None => global.get(&Caseless(name.as_bytes())).copied(),
+                None => global
+                    .get(&Caseless(name.as_bytes()))
+                    .map(|&(m, d)| (m as usize, d as usize)),
             }
         };
         // Usages each declaration has (its literals' own, plus incoming), for propagation.
@@ -92,26 +105,38 @@ pub fn link(programs: &mut [Program]) -> LinkReport {
                 let id = pool.id(u);
                 has[node((m, *d))].insert(id);
             }
-            for (name, u) in p.unresolved_usages() {
+            let Unresolved { names, usages } = std::mem::take(&mut unresolved[m]);
+            let mut kept = Unresolved::default();
+            let mut met = Vec::new();
+            let mut start = 0;
+            for (end, u) in usages {
+                let name = names.get(start..end).unwrap_or_default();
+                start = end;
                 if !u.role.is_motion() {
+                    kept.push(name, u);
                     continue;
                 }
                 match resolve(m, None, name) {
                     Some(n) if n.0 != m => {
-                        let id = pool.id(u);
+                        met.push(n);
+                        let id = pool.id_owned(u);
                         let n = node(n);
                         if has[n].insert(id) {
                             incoming[n].push(id);
                         }
                     }
-                    Some(_) => {}
+                    Some(_) => kept.push(name, u),
                     None => {
                         report
                             .undeclared
-                            .push((p.file().to_string(), name.to_string(), u.line))
+                            .push((p.file().to_string(), name.to_string(), u.line));
+                        kept.push(name, u);
                     }
                 }
             }
+            kept.shrink_to_fit();
+            unresolved[m] = kept;
+            reached.push(met);
             for l in p.data_links() {
                 if let (Some(a), Some(b)) = (
                     resolve(m, l.from_decl, &l.from),
@@ -137,13 +162,7 @@ pub fn link(programs: &mut [Program]) -> LinkReport {
                         .map(|d| (m, d)),
                 );
                 met.extend(p.declaration_usages().iter().map(|(d, _)| (m, *d)));
-                for (name, u) in p.unresolved_usages() {
-                    if let Some(n) =
-                        resolve(m, None, name).filter(|n| u.role.is_motion() && n.0 != m)
-                    {
-                        met.insert(n);
-                    }
-                }
+                met.extend(reached[m].iter().copied());
             }
             start.extend(met.into_iter().map(node).filter(|k| edges.contains_key(k)));
         }
@@ -173,6 +192,10 @@ pub fn link(programs: &mut [Program]) -> LinkReport {
                 }
             }
         }
+    }
+    drop(reached);
+    for (p, u) in programs.iter_mut().zip(unresolved) {
+        p.unresolved = u;
     }
     // Hand the incoming usages to the literals of each declaration.
     for (m, p) in programs.iter_mut().enumerate() {
@@ -217,14 +240,28 @@ fn same_usage(a: &Usage, b: &Usage) -> bool {
         && a.conf_off_line == b.conf_off_line
 }
 
+/// A usage's statement and role as [`UsagePool`]'s key: line, span start and end, role. The
+/// numbers are those of one source, which is below 4 GiB ([`super::model::MAX_SOURCE_BYTES`]);
+/// 16 bytes instead of 32, in a map with an entry per usage of the task.
+type Key = (u32, u32, u32, super::model::TargetRole);
+
+fn key(u: &Usage) -> Key {
+    (
+        u.line as u32,
+        u.span.start as u32,
+        u.span.end as u32,
+        u.role,
+    )
+}
+
 /// No next id in [`UsagePool::next`].
 const NONE: u32 = u32::MAX;
 
 /// Every distinct usage of the task once.
 struct UsagePool {
     usages: Vec<Usage>,
-    /// (line, span, role) → the first usage id with that statement and role.
-    ids: HashMap<(usize, super::Span, super::model::TargetRole), u32, NodeHash>,
+    /// (line, span, role) → the first usage id with that statement and role ([`key`]).
+    ids: HashMap<Key, u32, NodeHash>,
     /// Id → the next id with the same (line, span, role) but other texts ([`NONE`]: none).
     next: Vec<u32>,
 }
@@ -239,9 +276,35 @@ impl UsagePool {
         }
     }
 
+    /// The id of a usage the pool holds (a copy is kept when it is new).
     fn id(&mut self, u: &Usage) -> u32 {
+        match self.slot(u) {
+            Ok(i) => i,
+            Err(n) => {
+                self.usages.push(u.clone());
+                self.next.push(NONE);
+                n
+            }
+        }
+    }
+
+    /// [`UsagePool::id`] of a usage given away: kept when it is new, dropped otherwise.
+    fn id_owned(&mut self, u: Usage) -> u32 {
+        match self.slot(&u) {
+            Ok(i) => i,
+            Err(n) => {
+                self.usages.push(u);
+                self.next.push(NONE);
+                n
+            }
+        }
+    }
+
+    /// `Ok(id)` of the same usage in the pool, or `Err(id)` that `u` gets: linked in, the
+    /// caller pushes it.
+    fn slot(&mut self, u: &Usage) -> Result<u32, u32> {
         let n = self.usages.len() as u32;
-        match self.ids.entry((u.line, u.span, u.role)) {
+        match self.ids.entry(key(u)) {
             std::collections::hash_map::Entry::Vacant(e) => {
                 e.insert(n);
             }
@@ -249,7 +312,7 @@ impl UsagePool {
                 let mut i = *e.get();
                 loop {
                     if same_usage(&self.usages[i as usize], u) {
-                        return i;
+                        return Ok(i);
                     }
                     match self.next[i as usize] {
                         NONE => break,
@@ -259,13 +322,11 @@ impl UsagePool {
                 self.next[i as usize] = n;
             }
         }
-        self.usages.push(u.clone());
-        self.next.push(NONE);
-        n
+        Err(n)
     }
 
     fn get(&self, u: &Usage) -> Option<u32> {
-        let mut i = *self.ids.get(&(u.line, u.span, u.role))?;
+        let mut i = *self.ids.get(&key(u))?;
         loop {
             if same_usage(&self.usages[i as usize], u) {
                 return Some(i);
@@ -283,7 +344,8 @@ impl UsagePool {
 #[derive(Default)]
 struct IdSet {
     order: Vec<u32>,
-    set: Option<HashSet<u32, NodeHash>>,
+    /// Boxed: one `IdSet` per declaration of the task, and few of them need it.
+    set: Option<Box<HashSet<u32, NodeHash>>>,
 }
 
 impl IdSet {
@@ -301,7 +363,7 @@ impl IdSet {
             None => {
                 let mut set: HashSet<u32, NodeHash> = self.order.iter().copied().collect();
                 let new = set.insert(id);
-                self.set = Some(set);
+                self.set = Some(Box::new(set));
                 new
             }
         };
