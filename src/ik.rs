@@ -657,7 +657,14 @@ impl Ik {
         let Ok(c) = self.confdata(q) else {
             return false;
         };
-        c.cfx == conf.cfx
+        Self::fits_with(q, &c, conf)
+    }
+
+    /// [`Ik::fits`] when the confdata of `q` is known already: `q_conf` must be
+    /// `self.confdata(q)` (the compensation has it from its last step; computing it again
+    /// costs three trigonometric calls per target).
+    pub fn fits_with(q: &[f64; 6], q_conf: &ConfData, conf: &ConfData) -> bool {
+        q_conf.cfx == conf.cfx
             && [(0usize, conf.cf1), (3, conf.cf4), (5, conf.cf6)]
                 .iter()
                 .all(|&(j, cf)| quadrant_distance(q[j], cf) == 0)

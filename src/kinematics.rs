@@ -648,6 +648,75 @@ impl CompiledChain {
         }
         pose
     }
+
+    /// [`CompiledChain::fk`] (the same pose, bit for bit), keeping each joint rotation's angle
+    /// `offset + q_j` with its sine and cosine in `trig` (joints without one are left
+    /// unknown), for a [`PreparedChain::jacobian_with_trig`] at the same joints.
+    pub fn fk_trig(&self, q: &[f64], trig: &mut JointAngleTrig) -> Pose {
+        *trig = UNKNOWN_JOINT_TRIG;
+        let mut pose = self.fixed[0];
+        for (k, &(j, offset, kind)) in self.joints.iter().enumerate() {
+            let angle = offset + q[j];
+            match kind {
+                // `Pose::apply`'s rotations with the sine and cosine kept.
+                OpKind::Rx | OpKind::Ry | OpKind::Rz => {
+                    let (s, c) = angle.sin_cos();
+                    if j < 6 {
+                        trig[j] = (angle, s, c);
+                    }
+                    let (a, b) = rotation_columns(kind);
+                    rotate_columns_sc(&mut pose.r, a, b, (s, c));
+                }
+                _ => pose.apply(kind, angle),
+            }
+            pose = pose.compose(&self.fixed[k + 1]);
+        }
+        pose
+    }
+}
+
+/// The columns `(a, b)` a rotation about `kind`'s axis turns ([`Pose::apply`]).
+#[inline(always)]
+fn rotation_columns(kind: OpKind) -> (usize, usize) {
+    match kind {
+        OpKind::Rx => (1, 2),
+        OpKind::Ry => (2, 0),
+        _ => (0, 1),
+    }
+}
+
+/// A joint's rotation angle (parameter + joint value, rad) with its sine and cosine, as one
+/// forward kinematics evaluated them ([`CompiledChain::fk_trig`]); NaN angles are unknown.
+pub type JointAngleTrig = [(f64, f64, f64); 6];
+
+/// No joint's trigonometry known.
+pub const UNKNOWN_JOINT_TRIG: JointAngleTrig = [(f64::NAN, 0.0, 1.0); 6];
+
+/// The same angle to the bit (−0.0 and +0.0 differ in their sine), not NaN.
+#[inline(always)]
+fn same_angle(known: f64, angle: f64) -> bool {
+    known == angle && known.to_bits() == angle.to_bits()
+}
+
+/// Where the sine and cosine of a joint rotation come from in a [`PreparedChain`].
+#[derive(Clone, Copy)]
+enum Trig<'a> {
+    /// `sin_cos` of the angle.
+    Call,
+    /// Angle addition from the joint values' sines and cosines (equal to rounding).
+    Addition(&'a JointSinCos),
+    /// Taken from an evaluation of the same angle (bit-identical); `sin_cos` for an angle
+    /// that differs.
+    Known(&'a JointAngleTrig),
+}
+
+impl<'a> Trig<'a> {
+    fn of(qsc: Option<&'a JointSinCos>) -> Trig<'a> {
+        match qsc {
+            Some(t) => Trig::Addition(t),
+            None => Trig::Call,
+        }
+    }
 }
 
 impl Model {
@@ -759,19 +828,24 @@ impl Model {
 
 impl PreparedChain {
     #[inline(always)]
-    fn apply(pose: &mut Pose, op: &PreparedOp, q: &[f64], qsc: Option<&JointSinCos>) {
+    fn apply(pose: &mut Pose, op: &PreparedOp, q: &[f64], trig: Trig<'_>) {
         match op.joint {
-            Some(j) => match qsc {
+            Some(j) => match trig {
                 // sin/cos(p + q) by angle addition from the pose's table.
-                Some(t) if j < 6 && op.kind.is_rotation() => {
+                Trig::Addition(t) if j < 6 && op.kind.is_rotation() => {
                     let (sq, cq) = t[j];
                     let (sp, cp) = op.sin_cos;
                     let sc = (sp * cq + cp * sq, cp * cq - sp * sq);
-                    match op.kind {
-                        OpKind::Rx => rotate_columns_sc(&mut pose.r, 1, 2, sc),
-                        OpKind::Ry => rotate_columns_sc(&mut pose.r, 2, 0, sc),
-                        _ => rotate_columns_sc(&mut pose.r, 0, 1, sc),
-                    }
+                    let (a, b) = rotation_columns(op.kind);
+                    rotate_columns_sc(&mut pose.r, a, b, sc);
+                }
+                // sin/cos(p + q) as evaluated before for the same angle: what
+                // `Pose::apply` computes, without the call.
+                Trig::Known(t)
+                    if j < 6 && op.kind.is_rotation() && same_angle(t[j].0, op.value + q[j]) =>
+                {
+                    let (a, b) = rotation_columns(op.kind);
+                    rotate_columns_sc(&mut pose.r, a, b, (t[j].1, t[j].2));
                 }
                 _ => pose.apply(op.kind, op.value + q[j]),
             },
@@ -801,7 +875,7 @@ impl PreparedChain {
     pub fn fk_from_table(&self, start: &Pose, q: &[f64], qsc: Option<&JointSinCos>) -> Pose {
         let mut pose = *start;
         for op in &self.ops {
-            Self::apply(&mut pose, op, q, qsc);
+            Self::apply(&mut pose, op, q, Trig::of(qsc));
         }
         pose
     }
@@ -815,11 +889,30 @@ impl PreparedChain {
         out: &mut Vec<f64>,
         scratch: &mut JacobianScratch,
     ) -> Pose {
+        self.jacobian_with_trig(q, None, orientation, out, scratch)
+    }
+
+    /// [`PreparedChain::jacobian`] (the same numbers, bit for bit), with the sines and cosines
+    /// of the joint rotations taken from `trig` where its angle is the one this chain rotates
+    /// by (a [`CompiledChain::fk_trig`] of the same parameters at the same joints): the
+    /// uncertainty of a compensated target reuses the last FK of its Pose Redefinition.
+    pub fn jacobian_with_trig(
+        &self,
+        q: &[f64],
+        trig: Option<&JointAngleTrig>,
+        orientation: bool,
+        out: &mut Vec<f64>,
+        scratch: &mut JacobianScratch,
+    ) -> Pose {
         let n = self.n_params;
         let rows = if orientation { 6 } else { 3 };
         out.clear();
         out.resize(rows * n, 0.0);
-        self.jacobian_into(&Pose::identity(), q, None, orientation, out, n, scratch)
+        let trig = match trig {
+            Some(t) => Trig::Known(t),
+            None => Trig::Call,
+        };
+        self.jacobian_impl(&Pose::identity(), q, trig, orientation, out, n, scratch)
     }
 
     /// The Jacobian of `start · FK(q)` (columns in `start`'s parent frame) added into `out`
@@ -831,6 +924,21 @@ impl PreparedChain {
         start: &Pose,
         q: &[f64],
         qsc: Option<&JointSinCos>,
+        orientation: bool,
+        out: &mut [f64],
+        stride: usize,
+        scratch: &mut JacobianScratch,
+    ) -> Pose {
+        self.jacobian_impl(start, q, Trig::of(qsc), orientation, out, stride, scratch)
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    #[inline(always)]
+    fn jacobian_impl(
+        &self,
+        start: &Pose,
+        q: &[f64],
+        trig: Trig<'_>,
         orientation: bool,
         out: &mut [f64],
         stride: usize,
@@ -859,7 +967,7 @@ impl PreparedChain {
                 out[n + c] += tcp.r[(1, axis)];
                 out[2 * n + c] += tcp.r[(2, axis)];
             }
-            Self::apply(&mut tcp, op, q, qsc);
+            Self::apply(&mut tcp, op, q, trig);
         }
         add_columns(
             self.ops

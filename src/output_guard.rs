@@ -93,7 +93,17 @@ impl Kind {
         if meta.len() == 0 {
             return Ok(Some(Kind::Empty));
         }
-        Ok(Some(Kind::of_bytes(&head_and_tail(path, meta.len())?)))
+        // A RAPID module (what `compensate --force` replaces) is recognised streaming through
+        // a small buffer; anything else from the bytes at once.
+        if let Some(kind) = streamed_kind(path, meta.len(), HEAD, TAIL, CHUNK)? {
+            return Ok(Some(kind));
+        }
+        Ok(Some(Kind::of_bytes(&head_and_tail(
+            path,
+            meta.len(),
+            HEAD,
+            TAIL,
+        )?)))
     }
 
     /// The kind of a file's content.
@@ -120,24 +130,177 @@ impl Kind {
     }
 }
 
-/// Bytes read to recognise a file: all of it up to 16 MiB, else its first 16 MiB and its last
-/// 1 MiB (where a module's `ENDMODULE` is), so that recognising a huge file stays cheap.
-fn head_and_tail(path: &Path, len: u64) -> std::io::Result<Vec<u8>> {
+/// Bytes read from the start of a large file to recognise it (see [`head_and_tail`]).
+const HEAD: u64 = 16 << 20;
+/// … and from its end, where a module's `ENDMODULE` is.
+const TAIL: u64 = 1 << 20;
+/// Buffer size of [`streamed_kind`].
+const CHUNK: usize = 1 << 20;
+
+/// Bytes read to recognise a file: all of it up to `head + tail` bytes (16 + 1 MiB), else its
+/// first `head` bytes, a line break and its last `tail` bytes, so that recognising a huge file
+/// stays cheap.
+fn head_and_tail(path: &Path, len: u64, head: u64, tail: u64) -> std::io::Result<Vec<u8>> {
     use std::io::{Read, Seek, SeekFrom};
-    const HEAD: u64 = 16 << 20;
-    const TAIL: u64 = 1 << 20;
     let mut f = std::fs::File::open(path)?;
-    if len <= HEAD + TAIL {
+    if len <= head + tail {
         let mut v = Vec::with_capacity(len as usize);
         f.read_to_end(&mut v)?;
         return Ok(v);
     }
-    let mut v = vec![0; HEAD as usize];
+    let mut v = vec![0; head as usize];
     f.read_exact(&mut v)?;
     v.push(b'\n');
-    f.seek(SeekFrom::End(-(TAIL as i64)))?;
+    f.seek(SeekFrom::End(-(tail as i64)))?;
     f.read_to_end(&mut v)?;
     Ok(v)
+}
+
+/// What [`Kind::of_bytes`] says of [`head_and_tail`]'s bytes when that is a RAPID module (or,
+/// met on the way, a file with a zero byte, which is [`Kind::Unknown`]), found by passing the
+/// same bytes through a `chunk`-byte buffer line by line: recognising the 15 MB module a
+/// `compensate --force` replaces no longer reads it into memory and decodes it whole.
+/// `None`: not decided (a JSON object, a CSV, no module lines): the caller reads the bytes.
+fn streamed_kind(
+    path: &Path,
+    len: u64,
+    head: u64,
+    tail: u64,
+    chunk: usize,
+) -> std::io::Result<Option<Kind>> {
+    use std::io::{Read, Seek, SeekFrom};
+    let mut f = std::fs::File::open(path)?;
+    let mut scan = RapidScan::default();
+    let mut buf = vec![0u8; chunk.max(1)];
+    // Reads up to `limit` bytes (to the end with `None`) through `buf` into `scan`; false when
+    // the scan is decided against RAPID (stop reading).
+    let mut pass = |f: &mut std::fs::File, limit: Option<u64>, scan: &mut RapidScan| {
+        let mut left = limit.unwrap_or(u64::MAX);
+        while left > 0 {
+            let want = buf.len().min(usize::try_from(left).unwrap_or(usize::MAX));
+            let n = match f.read(&mut buf[..want]) {
+                Ok(n) => n,
+                Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
+                Err(e) => return Err(e),
+            };
+            if n == 0 {
+                if limit.is_some() {
+                    // `read_exact` of the head fails the same way.
+                    return Err(std::io::ErrorKind::UnexpectedEof.into());
+                }
+                break;
+            }
+            left -= n as u64;
+            if !scan.feed(&buf[..n]) {
+                return Ok(false);
+            }
+        }
+        Ok(true)
+    };
+    let whole = len <= head + tail;
+    let go_on = pass(&mut f, (!whole).then_some(head), &mut scan)?;
+    if go_on && !whole {
+        scan.feed(b"\n");
+        f.seek(SeekFrom::End(-(tail as i64)))?;
+        pass(&mut f, None, &mut scan)?;
+    }
+    Ok(scan.finish())
+}
+
+/// The state of [`streamed_kind`]: the lines seen so far, as [`is_rapid`] reads them.
+#[derive(Default)]
+struct RapidScan {
+    /// The first byte that is not ASCII white space has been seen (a `{` is JSON: undecided).
+    started: bool,
+    json: bool,
+    /// A `MODULE` line was seen; then an `ENDMODULE` line.
+    module: bool,
+    rapid: bool,
+    zero: bool,
+    /// The start of a line that continues in the next chunk.
+    carry: Vec<u8>,
+}
+
+impl RapidScan {
+    /// Takes the next bytes; false once the answer cannot be RAPID.
+    fn feed(&mut self, bytes: &[u8]) -> bool {
+        if !self.started
+            && let Some(b) = bytes.iter().find(|b| !b.is_ascii_whitespace())
+        {
+            self.started = true;
+            self.json = *b == b'{';
+        }
+        if self.json || memchr::memchr(0, bytes).is_some() {
+            self.zero |= !self.json;
+            return false;
+        }
+        if self.rapid {
+            // Decided, but a zero byte further on still makes the file unknown.
+            return true;
+        }
+        let mut start = 0;
+        for end in memchr::memchr_iter(b'\n', bytes) {
+            if self.carry.is_empty() {
+                self.line(&bytes[start..end]);
+            } else {
+                let mut line = std::mem::take(&mut self.carry);
+                line.extend_from_slice(&bytes[start..end]);
+                self.line(&line);
+            }
+            start = end + 1;
+            if self.rapid {
+                return true;
+            }
+        }
+        self.carry.extend_from_slice(&bytes[start..]);
+        true
+    }
+
+    fn line(&mut self, line: &[u8]) {
+        let word = leading_word(line);
+        if word.eq_ignore_ascii_case("MODULE") {
+            self.module = true;
+        } else if self.module && word.eq_ignore_ascii_case("ENDMODULE") {
+            self.rapid = true;
+        }
+    }
+
+    /// The kind, when decided: RAPID, or unknown for a zero byte.
+    fn finish(mut self) -> Option<Kind> {
+        if self.json {
+            return None;
+        }
+        if self.zero {
+            return Some(Kind::Unknown);
+        }
+        if !self.rapid && !self.carry.is_empty() {
+            let last = std::mem::take(&mut self.carry);
+            self.line(&last);
+        }
+        self.rapid.then_some(Kind::Rapid)
+    }
+}
+
+/// The word a line's code starts with, as [`line_word`] finds it in the lossily decoded text
+/// (a line break never belongs to an invalid UTF-8 sequence, so lines decode on their own).
+fn leading_word(line: &[u8]) -> std::borrow::Cow<'_, str> {
+    // `char::is_whitespace` on ASCII.
+    let at = line
+        .iter()
+        .position(|b| !matches!(b, b'\t' | b'\n' | 0x0b | 0x0c | b'\r' | b' '))
+        .unwrap_or(line.len());
+    let rest = &line[at..];
+    if rest.first().is_some_and(|b| !b.is_ascii()) {
+        // Unicode blanks (U+00A0 …) are trimmed too: the exact path.
+        let text = String::from_utf8_lossy(line);
+        return std::borrow::Cow::Owned(line_word(&text).to_string());
+    }
+    let end = rest
+        .iter()
+        .position(|b| !(b.is_ascii_alphanumeric() || *b == b'_'))
+        .unwrap_or(rest.len());
+    // ASCII letters, digits and `_`.
+    std::borrow::Cow::Borrowed(std::str::from_utf8(&rest[..end]).unwrap_or(""))
 }
 
 /// The `"format"` of a JSON object, if the bytes are one.
@@ -159,11 +322,7 @@ fn json_format(bytes: &[u8]) -> Option<&'static str> {
 fn is_rapid(text: &str) -> bool {
     let mut module = false;
     for line in text.lines() {
-        let code = line.split('!').next().unwrap_or("").trim_start();
-        let word: String = code
-            .chars()
-            .take_while(|c| c.is_ascii_alphanumeric() || *c == '_')
-            .collect();
+        let word = line_word(line);
         if word.eq_ignore_ascii_case("MODULE") {
             module = true;
         } else if module && word.eq_ignore_ascii_case("ENDMODULE") {
@@ -171,6 +330,17 @@ fn is_rapid(text: &str) -> bool {
         }
     }
     false
+}
+
+/// The word a line's code (before any `!` comment) starts with after blanks: ASCII letters,
+/// digits and `_` (a byte prefix of the code, not copied).
+fn line_word(line: &str) -> &str {
+    let code = line.split('!').next().unwrap_or("").trim_start();
+    let end = code
+        .bytes()
+        .position(|b| !(b.is_ascii_alphanumeric() || b == b'_'))
+        .unwrap_or(code.len());
+    &code[..end]
 }
 
 /// A header naming q1 … q6, or a first row of at least 6 numbers, after `#` comments.
@@ -663,5 +833,79 @@ mod tests {
         assert_eq!(c.removed_stale.len(), 2, "{:?}", c.removed_stale);
         assert!(!dead.exists() && !dir.exists());
         assert!(alive.exists() && other.exists());
+    }
+
+    /// The streamed recognition of a module gives what reading the bytes gives, for every mix
+    /// of module lines, comments, Unicode blanks, invalid UTF-8, zero bytes, JSON and CSV
+    /// lines, line endings, and buffer, head and tail sizes that cut lines anywhere; and it
+    /// decides every RAPID module that does not start like a JSON object.
+    #[test]
+    fn streamed_recognition_equals_reading_the_bytes() {
+        use rand::rngs::StdRng;
+        use rand::{RngExt, SeedableRng};
+        let pieces: &[&[u8]] = &[
+            b"MODULE m",
+            b"ENDMODULE",
+            b"  module x(SYSMODULE)",
+            b"\xc2\xa0MODULE y",
+            b"\xe3\x80\x80endmodule",
+            b"! MODULE",
+            b"endmodule!c",
+            b"MODULEX",
+            b"\tENDMODULE\r",
+            b"\r\n",
+            b"\n",
+            b"\n",
+            b" ",
+            b"\x0b",
+            b"\x00",
+            b"{",
+            b"\xff\xfe",
+            b"\xc2",
+            b"x := 1;",
+            b"q1,q2,q3,q4,q5,q6",
+            b"1,2,3,4,5,6",
+        ];
+        let d = tempfile::tempdir().unwrap();
+        let p = d.path().join("f");
+        let mut rng = StdRng::seed_from_u64(5);
+        let mut rapid = 0;
+        for case in 0..3000 {
+            let mut bytes = Vec::new();
+            for _ in 0..rng.random_range(1..14) {
+                bytes.extend_from_slice(pieces[rng.random_range(0..pieces.len())]);
+                if rng.random_range(0..2) == 0 {
+                    bytes.extend_from_slice(if rng.random_range(0..3) == 0 {
+                        b"\r\n"
+                    } else {
+                        b"\n"
+                    });
+                }
+            }
+            std::fs::write(&p, &bytes).unwrap();
+            let len = bytes.len() as u64;
+            for (head, tail, chunk) in [(HEAD, TAIL, CHUNK), (8, 5, 3), (20, 9, 7), (3, 2, 1)] {
+                let expect = Kind::of_bytes(&head_and_tail(&p, len, head, tail).unwrap());
+                let got = streamed_kind(&p, len, head, tail, chunk).unwrap();
+                let what = format!(
+                    "case {case} {:?} head {head} tail {tail} chunk {chunk}",
+                    String::from_utf8_lossy(&bytes)
+                );
+                if let Some(k) = got {
+                    assert_eq!(k, expect, "{what}");
+                }
+                // (A file that starts like JSON is left to the whole-file path.)
+                let json = bytes.iter().find(|b| !b.is_ascii_whitespace()) == Some(&b'{');
+                if expect == Kind::Rapid && !json {
+                    assert_eq!(got, Some(Kind::Rapid), "{what}");
+                    rapid += 1;
+                }
+            }
+        }
+        assert!(rapid > 300, "{rapid} RAPID cases");
+        assert_eq!(
+            Kind::of_path(&p).unwrap(),
+            Some(Kind::of_bytes(&std::fs::read(&p).unwrap()))
+        );
     }
 }

@@ -245,9 +245,9 @@ pub fn written_module(
         && bytes != program.source()
     {
         let mark = rapid::mark::Mark::new(calibration, name, program.source());
-        if let Some(m) = rapid::mark::insert(&bytes, &mark) {
-            bytes = m;
-        }
+        // In the rewritten bytes themselves: a second copy of a large module cost as much as
+        // the SHA-256 of it.
+        rapid::mark::insert_in_place(&mut bytes, &mark);
     }
     Ok(bytes)
 }

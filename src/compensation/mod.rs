@@ -31,7 +31,9 @@ pub mod uncertainty;
 use crate::calibration::{CalibrationError, base_params, base_pose};
 use crate::compliance::{CalibratedCompliance, Payload};
 use crate::ik::{ConfData, ConfOptions, Ik, IkError, IkSolution, Singularity};
-use crate::kinematics::{CompileEnd, CompiledChain, Model, OpKind, Pose};
+use crate::kinematics::{
+    CompileEnd, CompiledChain, JointAngleTrig, Model, OpKind, Pose, UNKNOWN_JOINT_TRIG,
+};
 use nalgebra::Vector3;
 use serde::Serialize;
 
@@ -185,6 +187,19 @@ pub struct Compensated {
     pub singularity: Singularity,
     /// Smallest distance of a joint from its limit, rad.
     pub limit_margin_rad: f64,
+    /// The joint rotations' angles with their sines and cosines in the last calibrated FK, at
+    /// `joints` (unknown with joint compliance: that FK is at the deflected joints), for the
+    /// uncertainty's Jacobian at the same joints ([`Compensated::joint_trig`]).
+    joint_trig: JointAngleTrig,
+}
+
+impl Compensated {
+    /// The sines and cosines the last calibrated FK of the iteration took at `joints`
+    /// ([`crate::kinematics::PreparedChain::jacobian_with_trig`]); angles not evaluated there are
+    /// NaN (with joint compliance, all).
+    pub fn joint_trig(&self) -> &JointAngleTrig {
+        &self.joint_trig
+    }
 }
 
 /// The distances of a solution from the wrist, shoulder and elbow singularities, in words.
@@ -416,6 +431,20 @@ impl Compensator {
         }
     }
 
+    /// [`Compensator::real_tcp`] (the same pose, bit for bit), keeping the joint rotations'
+    /// sines and cosines in `trig` when the chain is evaluated at `q` itself (no compliance;
+    /// else `trig` is all unknown).
+    fn real_tcp_trig(&self, q: &[f64; 6], tool: &ToolSpec, trig: &mut JointAngleTrig) -> Pose {
+        if self.compliance.is_some() {
+            *trig = UNKNOWN_JOINT_TRIG;
+            return self.real_tcp(q, tool);
+        }
+        match tool {
+            ToolSpec::Flange(t) => self.real_flange.fk_trig(q, trig).compose(t),
+            ToolSpec::MeasuredPoint => self.real_point.fk_trig(q, trig).compose(&self.point_turn),
+        }
+    }
+
     /// Where the controller's nominal model puts the TCP at joints `q`.
     pub fn nominal_tcp(&self, q: &[f64; 6], tool: &ToolSpec) -> Pose {
         self.ik.fk_flange(q).compose(&self.ik_tool(tool))
@@ -467,6 +496,19 @@ impl Compensator {
         tool: &ToolSpec,
         conf: &ConfData,
     ) -> Result<Compensated, TargetFailure> {
+        self.compensate_recording(desired, tool, conf, true)
+    }
+
+    /// [`Compensator::compensate`]; with `record` false `history` stays empty (a program's
+    /// targets do not report it: one allocation less per target). Every other field is the
+    /// same.
+    pub(crate) fn compensate_recording(
+        &self,
+        desired: &Pose,
+        tool: &ToolSpec,
+        conf: &ConfData,
+        record: bool,
+    ) -> Result<Compensated, TargetFailure> {
         let tool_inv = self.ik_tool(tool).inverse();
         let first = self
             .ik
@@ -479,11 +521,14 @@ impl Compensator {
         let mut before = None;
         let mut iterations = 0;
         let desired_inv = desired.inverse();
+        let mut trig = UNKNOWN_JOINT_TRIG;
         loop {
             // E = P_d⁻¹ · FK_real(q): the residual, and the correction of the next step.
-            let real_in_desired = desired_inv.compose(&self.real_tcp(&sol.q, tool));
+            let real_in_desired = desired_inv.compose(&self.real_tcp_trig(&sol.q, tool, &mut trig));
             let err = PoseError::of(&real_in_desired);
-            history.push((err.position_mm, err.angle_rad));
+            if record {
+                history.push((err.position_mm, err.angle_rad));
+            }
             let before = *before.get_or_insert(err);
             if err.position_mm <= self.opts.tol_mm && err.angle_rad <= self.opts.tol_rad {
                 let conf = self.ik.confdata(&sol.q).map_err(TargetFailure::Ik)?;
@@ -497,6 +542,7 @@ impl Compensator {
                     history,
                     singularity: sol.singularity,
                     limit_margin_rad: self.limit_margin(&sol.q),
+                    joint_trig: trig,
                 });
             }
             if iterations >= self.opts.max_iterations {

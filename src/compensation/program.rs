@@ -241,18 +241,24 @@ pub struct Summary {
 impl ProgramReport {
     /// Counts and statistics.
     pub fn summary(&self) -> Summary {
-        let done: Vec<&TargetReport> = self
-            .targets
-            .iter()
-            .filter(|t| t.status == Status::Compensated)
-            .collect();
-        let col = |f: fn(&TargetReport) -> Option<f64>| {
-            done.iter().filter_map(|t| f(t)).collect::<Vec<f64>>()
+        // One pass per figure over the compensated targets, one buffer for the two statistics
+        // (on 100,000 targets the per-figure vectors were fresh pages each).
+        let done = || {
+            self.targets
+                .iter()
+                .filter(|t| t.status == Status::Compensated)
         };
-        let maxf = |v: Vec<f64>| v.into_iter().fold(0.0, f64::max);
+        let mut col: Vec<f64> = Vec::new();
+        let mut stats = |f: fn(&TargetReport) -> Option<f64>| {
+            col.clear();
+            col.extend(done().filter_map(f));
+            ErrorStats::from_distances(&col)
+        };
+        let (before, after) = (stats(|t| t.before_mm), stats(|t| t.after_mm));
+        let maxf = |f: fn(&TargetReport) -> Option<f64>| done().filter_map(f).fold(0.0, f64::max);
         Summary {
             targets: self.targets.len(),
-            compensated: done.len(),
+            compensated: done().count(),
             unchanged: self
                 .targets
                 .iter()
@@ -264,11 +270,11 @@ impl ProgramReport {
                 .filter(|t| t.status == Status::Failed)
                 .count(),
             jointtargets: self.jointtargets,
-            before: ErrorStats::from_distances(&col(|t| t.before_mm)),
-            after: ErrorStats::from_distances(&col(|t| t.after_mm)),
-            before_max_deg: maxf(col(|t| t.before_deg)),
-            after_max_deg: maxf(col(|t| t.after_deg)),
-            uncertainty_max_mm: maxf(col(|t| t.uncertainty_mm)),
+            before,
+            after,
+            before_max_deg: maxf(|t| t.before_deg),
+            after_max_deg: maxf(|t| t.after_deg),
+            uncertainty_max_mm: maxf(|t| t.uncertainty_mm),
         }
     }
 }
@@ -771,12 +777,21 @@ pub(crate) fn resolve(
             .clone()
             .all(|u| same(&u.tool, &first.tool) && same(&u.wobj, &first.wobj))
     });
+    let one_pair = |t: &Option<std::sync::Arc<str>>, w: &Option<std::sync::Arc<str>>| match t {
+        Some(t) => Ok((t.to_string(), w.as_deref().map(str::to_string))),
+        None => Err((
+            Status::Failed,
+            "the move instruction's tool argument was not found".to_string(),
+        )),
+    };
+    // The one pair is read from its move (no list built, no names cloned).
     let pairs = match single {
-        Some(u) => vec![(u.tool.clone(), u.wobj.clone())],
+        Some(_) => Vec::new(),
         None => target.tool_wobj_pairs(),
     };
-    let (tool_name, wobj_name) = match pairs.as_slice() {
-        [] => match &opts.default_tool {
+    let (tool_name, wobj_name) = match (single, pairs.as_slice()) {
+        (Some(u), _) => one_pair(&u.tool, &u.wobj)?,
+        (None, []) => match &opts.default_tool {
             Some(t) => (t.clone(), opts.default_wobj.clone()),
             None => {
                 return Err((
@@ -785,16 +800,8 @@ pub(crate) fn resolve(
                 ));
             }
         },
-        [(t, w)] => match t {
-            Some(t) => (t.to_string(), w.as_deref().map(str::to_string)),
-            None => {
-                return Err((
-                    Status::Failed,
-                    "the move instruction's tool argument was not found".into(),
-                ));
-            }
-        },
-        many => {
+        (None, [(t, w)]) => one_pair(t, w)?,
+        (None, many) => {
             let list: Vec<String> = many
                 .iter()
                 .map(|(t, w)| {
@@ -896,7 +903,7 @@ fn redefine(
     r: &mut TargetReport,
 ) -> Result<Compensated, Outcome> {
     let res = comp
-        .compensate(&t.desired, &t.spec, &t.conf)
+        .compensate_recording(&t.desired, &t.spec, &t.conf, false)
         .map_err(|e| (Status::Failed, e.to_string()))?;
     r.before_mm = Some(res.before.position_mm);
     r.before_deg = Some(res.before.angle_rad.to_degrees());
@@ -928,7 +935,8 @@ fn write(
     let old_q = target.rot_values();
     let new_q = normalize_quaternion(in_obj_c.quaternion(), old_q).unwrap_or([1.0, 0.0, 0.0, 0.0]);
     let new_t = [in_obj_c.t.x, in_obj_c.t.y, in_obj_c.t.z];
-    let keep = comp.ik().fits(&res.joints, &t.conf);
+    // `res.conf` is the confdata of `res.joints` (the compensation's last step).
+    let keep = crate::ik::Ik::fits_with(&res.joints, &res.conf, &t.conf);
     let conf = if keep { t.conf } else { res.conf };
     r.conf_changed = !keep;
     if !keep {
@@ -1071,7 +1079,7 @@ fn verify(
             ToolSpec::Flange(p) => p,
             ToolSpec::MeasuredPoint => Pose::identity(),
         };
-        let s = u.tcp_sigma_mm(comp, &res.joints, &tool);
+        let s = u.tcp_sigma_mm_trig(comp, &res.joints, &tool, Some(res.joint_trig()));
         r.uncertainty_mm = Some(s);
         if s > opts.uncertainty_warn_mm {
             let m = comp.model().measurement_tool_mm;

@@ -14,7 +14,7 @@
 
 use super::Compensator;
 use crate::calibration::base_params;
-use crate::kinematics::{JacobianScratch, Model, OpKind, Pose, PreparedChain};
+use crate::kinematics::{JacobianScratch, JointAngleTrig, Model, OpKind, Pose, PreparedChain};
 use nalgebra::DMatrix;
 use std::sync::atomic::{AtomicU64, Ordering};
 
@@ -131,9 +131,22 @@ impl Uncertainty {
 
     /// 1σ 3-D position uncertainty (mm) of the TCP `tool` (in the tool0 frame) at joints `q`.
     pub fn tcp_sigma_mm(&self, comp: &Compensator, q: &[f64; 6], tool: &Pose) -> f64 {
+        self.tcp_sigma_mm_trig(comp, q, tool, None)
+    }
+
+    /// [`Uncertainty::tcp_sigma_mm`] (the same value, bit for bit), with the joint rotations'
+    /// sines and cosines taken from `trig` where it holds their angles: a compensated target's
+    /// [`super::Compensated::joint_trig`], the calibrated FK at the same joints.
+    pub fn tcp_sigma_mm_trig(
+        &self,
+        comp: &Compensator,
+        q: &[f64; 6],
+        tool: &Pose,
+        trig: Option<&JointAngleTrig>,
+    ) -> f64 {
         SCRATCH.with(|s| {
             let mut s = s.borrow_mut();
-            self.tcp_sigma_mm_with(comp, q, tool, &mut s)
+            self.tcp_sigma_mm_with(comp, q, tool, trig, &mut s)
         })
     }
 
@@ -142,6 +155,7 @@ impl Uncertainty {
         comp: &Compensator,
         q: &[f64; 6],
         tool: &Pose,
+        trig: Option<&JointAngleTrig>,
         s: &mut Scratch,
     ) -> f64 {
         let model = comp.model();
@@ -174,7 +188,7 @@ impl Uncertainty {
             *chain = Some((self.id, p.clone(), model.prepare(p)));
         }
         let prepared = &chain.as_ref().expect("just prepared").2;
-        prepared.jacobian(q, false, j, frames);
+        prepared.jacobian_with_trig(q, trig, false, j, frames);
         // σ² = Σ_r J_r Σ J_rᵀ over the three position rows.
         let k = self.params.len();
         row.clear();
@@ -285,7 +299,7 @@ mod tests {
         assert_eq!(fast.tcp_sigma_mm(&comp, &q, &tool).to_bits(), a.to_bits());
         assert!((a - b).abs() > 1e-4, "the tool changes σ: {a} vs {b} mm");
         let mut s = Scratch::default();
-        let uncached = fast.tcp_sigma_mm_with(&comp, &q, &other, &mut s);
+        let uncached = fast.tcp_sigma_mm_with(&comp, &q, &other, None, &mut s);
         assert_eq!(uncached.to_bits(), b.to_bits());
     }
 }

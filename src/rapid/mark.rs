@@ -131,12 +131,36 @@ fn is_module_line(line: &[u8]) -> bool {
 /// (CRLF or LF; a last line without an ending gets the file's first line ending, else LF).
 /// `None` when `src` has no `MODULE` line.
 pub fn insert(src: &[u8], mark: &Mark) -> Option<Vec<u8>> {
+    let (at, inserted) = insertion(src, mark)?;
+    let mut out = Vec::with_capacity(src.len() + inserted.len());
+    out.extend_from_slice(&src[..at]);
+    out.extend_from_slice(&inserted);
+    out.extend_from_slice(&src[at..]);
+    Some(out)
+}
+
+/// [`insert`] into `bytes` itself (the same bytes result, without a second copy of a large
+/// module); false when `bytes` has no `MODULE` line (left as it is).
+pub fn insert_in_place(bytes: &mut Vec<u8>, mark: &Mark) -> bool {
+    let Some((at, inserted)) = insertion(bytes, mark) else {
+        return false;
+    };
+    let (len, n) = (bytes.len(), inserted.len());
+    bytes.reserve_exact(n);
+    bytes.resize(len + n, 0);
+    bytes.copy_within(at..len, at + n);
+    bytes[at..at + n].copy_from_slice(&inserted);
+    true
+}
+
+/// Where [`insert`] puts the mark in `src` and the bytes it puts there: the mark line with its
+/// line ending, after the first `MODULE` line's ending (added when that line has none).
+fn insertion(src: &[u8], mark: &Mark) -> Option<(usize, Vec<u8>)> {
     let (_, end, full_end) = lines(src).find(|&(a, b, _)| is_module_line(&src[a..b]))?;
     let first_ending: &[u8] = lines(src)
         .find(|&(_, b, f)| f > b)
         .map_or(b"\n", |(_, b, f)| &src[b..f]);
-    let mut out = Vec::with_capacity(src.len() + 200);
-    out.extend_from_slice(&src[..full_end]);
+    let mut out = Vec::with_capacity(200);
     let ending = if full_end > end {
         &src[end..full_end]
     } else {
@@ -147,8 +171,7 @@ pub fn insert(src: &[u8], mark: &Mark) -> Option<Vec<u8>> {
     if full_end < src.len() || full_end > end {
         out.extend_from_slice(ending);
     }
-    out.extend_from_slice(&src[full_end..]);
-    Some(out)
+    Some((full_end, out))
 }
 
 #[cfg(test)]
@@ -178,6 +201,40 @@ mod tests {
         );
         assert_eq!(insert(b"PROC a()\nENDPROC\n", &m), None);
         assert_eq!(insert(b"MODULES m\n", &m), None, "MODULES is another word");
+    }
+
+    /// In place, the mark gives the bytes [`insert`] gives: every line ending, a module line
+    /// last with and without an ending, no module line, capacity to spare or none.
+    #[test]
+    fn inserting_in_place_equals_inserting_into_a_copy() {
+        let m = mark();
+        let sources: &[&[u8]] = &[
+            b"MODULE m\nENDMODULE\n",
+            b"%%%\r\n  VERSION:1\r\n%%%\r\nMODULE m(SYSMODULE) ! x\r\n  PROC a()\r\nENDMODULE\r\n",
+            b"! MODULE in a comment\nmodule m\nendmodule",
+            b"x\r\nMODULE m",
+            b"MODULE m",
+            b"MODULE m\r",
+            b"PROC a()\nENDPROC\n",
+            b"",
+        ];
+        for src in sources {
+            for spare in [0, 1, 500] {
+                let mut bytes = Vec::with_capacity(src.len() + spare);
+                bytes.extend_from_slice(src);
+                let done = insert_in_place(&mut bytes, &m);
+                match insert(src, &m) {
+                    Some(want) => {
+                        assert!(done);
+                        assert_eq!(bytes, want, "{:?}", String::from_utf8_lossy(src));
+                    }
+                    None => {
+                        assert!(!done);
+                        assert_eq!(&bytes[..], *src);
+                    }
+                }
+            }
+        }
     }
 
     #[test]
