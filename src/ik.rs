@@ -1123,6 +1123,45 @@ mod tests {
         wrap(a - b).abs() < tol
     }
 
+    /// `fits_with` with the joints' own confdata answers as `fits`, on random joints against
+    /// their own confdata, a neighbouring quadrant and another arm solution.
+    #[test]
+    fn fits_with_the_known_confdata_equals_fits() {
+        let ik = Ik::from_model(&robots::irb140()).unwrap();
+        let mut rng = StdRng::seed_from_u64(23);
+        let (mut fit, mut not) = (0, 0);
+        for _ in 0..5000 {
+            let mut q = random_q(&mut rng, &ik);
+            // Half of them on a quadrant border of axis 4 or 6.
+            if rng.random_range(0..2) == 0 {
+                let j = if rng.random_range(0..2) == 0 { 3 } else { 5 };
+                q[j] = f64::from(rng.random_range(-2..2)) * FRAC_PI_2
+                    + rng.random_range(-1e-12..1e-12);
+            }
+            let own = ik.confdata(&q).unwrap();
+            for conf in [
+                own,
+                ConfData {
+                    cf4: own.cf4 + 1,
+                    ..own
+                },
+                ConfData {
+                    cf6: own.cf6 - 1,
+                    ..own
+                },
+                ConfData {
+                    cfx: (own.cfx + 1) % 8,
+                    ..own
+                },
+            ] {
+                let a = ik.fits(&q, &conf);
+                assert_eq!(Ik::fits_with(&q, &own, &conf), a, "q {q:?} conf {conf:?}");
+                if a { fit += 1 } else { not += 1 }
+            }
+        }
+        assert!(fit > 5000 && not > 5000, "{fit} fit, {not} not");
+    }
+
     /// The one-branch path of the loop ([`Ik::raw_branch`]) gives, bit for bit, the numbers
     /// and the errors that the eight-branch path gives for that branch, also unreachable poses
     /// and the wrist/shoulder singular splits.

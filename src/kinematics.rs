@@ -1112,6 +1112,60 @@ mod tests {
         }
     }
 
+    fn pose_bits(p: &Pose) -> Vec<u64> {
+        p.r.iter().chain(p.t.iter()).map(|v| v.to_bits()).collect()
+    }
+
+    /// `fk_trig` is `fk` bit for bit and keeps the angles it rotated by; a Jacobian with those
+    /// sines and cosines is the Jacobian without them, bit for bit, and so is one given the
+    /// trigonometry of other joints (an angle that differs is evaluated again).
+    #[test]
+    fn fk_trig_and_jacobian_with_trig_are_bit_identical() {
+        let base = crate::robots::irb140();
+        for m in [base.clone(), base.clone().with_tool_orientation().unwrap()] {
+            let mut p = crate::simulation::table35_truth(&base);
+            p.resize(m.n_params(), 0.01);
+            let prepared = m.prepare(&p);
+            let mut scratch = JacobianScratch::default();
+            let (mut a, mut b) = (Vec::new(), Vec::new());
+            let qs = crate::simulation::Simulator::new(9).random_joints(&m, 1000);
+            let mut last = UNKNOWN_JOINT_TRIG;
+            for (i, q) in qs.iter().enumerate() {
+                for end in [CompileEnd::Tcp, CompileEnd::Flange] {
+                    let c = m.compile(&p, end);
+                    let mut trig = UNKNOWN_JOINT_TRIG;
+                    assert_eq!(pose_bits(&c.fk_trig(q, &mut trig)), pose_bits(&c.fk(q)));
+                    for (j, &(angle, s, cs)) in trig.iter().enumerate() {
+                        assert!(angle.is_finite(), "joint {j} kept");
+                        assert_eq!((s.to_bits(), cs.to_bits()), {
+                            let (s, c) = angle.sin_cos();
+                            (s.to_bits(), c.to_bits())
+                        });
+                    }
+                    if end == CompileEnd::Tcp {
+                        last = if i % 2 == 0 { trig } else { last };
+                        for orientation in [false, true] {
+                            let pa = prepared.jacobian(q, orientation, &mut a, &mut scratch);
+                            for t in [&trig, &last, &UNKNOWN_JOINT_TRIG] {
+                                let pb = prepared.jacobian_with_trig(
+                                    q,
+                                    Some(t),
+                                    orientation,
+                                    &mut b,
+                                    &mut scratch,
+                                );
+                                assert_eq!(pose_bits(&pa), pose_bits(&pb));
+                                let bits =
+                                    |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                                assert_eq!(bits(&a), bits(&b), "q {q:?}");
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+
     #[test]
     fn prepared_chain_is_bit_identical_to_model() {
         let m = crate::robots::irb140().with_tool_orientation().unwrap();

@@ -246,7 +246,7 @@ impl Uncertainty {
 mod tests {
     use super::*;
     use crate::calibration::{CalibrationOptions, Data, calibrate};
-    use crate::compensation::{CompensationOptions, ProgramFrame};
+    use crate::compensation::{Compensated, CompensationOptions, ProgramFrame};
     use crate::simulation::{Simulator, table35_campaign};
 
     /// The Cholesky form `|Lᵀ Jᵀ|²` gives the full quadratic form `J Σ Jᵀ` to rounding.
@@ -301,5 +301,72 @@ mod tests {
         let mut s = Scratch::default();
         let uncached = fast.tcp_sigma_mm_with(&comp, &q, &other, None, &mut s);
         assert_eq!(uncached.to_bits(), b.to_bits());
+    }
+
+    /// Per program target the compensation keeps no history and the uncertainty takes the
+    /// sines and cosines of the last calibrated FK: every other figure of the compensation, and
+    /// σ, are bit for bit those of `compensate` and `tcp_sigma_mm`, on 500 random targets.
+    #[test]
+    fn program_path_equals_the_general_path_bit_for_bit() {
+        let m = crate::robots::irb140();
+        let c = table35_campaign(&m, 30, 1);
+        let cal = calibrate(
+            &m,
+            &Data {
+                joints: &c.joints,
+                measured: &c.measured,
+                sigma: None,
+            },
+            &CalibrationOptions::default(),
+        )
+        .unwrap();
+        let comp = Compensator::new(
+            &m,
+            &cal.params,
+            ProgramFrame::Base,
+            CompensationOptions::default(),
+        )
+        .unwrap();
+        let unc =
+            Uncertainty::from_information(&m, cal.information.as_ref().unwrap(), &Prior::default())
+                .unwrap();
+        let tool = Pose::from_xyz_zyx(nalgebra::Vector3::new(20.0, -10.0, 180.0), 0.1, 0.2, 0.0);
+        let spec = crate::compensation::ToolSpec::Flange(tool);
+        let mut done = 0;
+        for q in Simulator::new(12).random_joints(&m, 500) {
+            let desired = comp.nominal_tcp(&q, &spec);
+            let conf = comp.ik().confdata(&q).unwrap();
+            let (Ok(a), Ok(b)) = (
+                comp.compensate(&desired, &spec, &conf),
+                comp.compensate_recording(&desired, &spec, &conf, false),
+            ) else {
+                continue;
+            };
+            assert!(b.history.is_empty() && a.history.len() == a.iterations + 1);
+            assert_eq!(
+                Compensated {
+                    history: Vec::new(),
+                    ..a.clone()
+                },
+                b
+            );
+            let bits = |p: &Pose| {
+                p.r.iter()
+                    .chain(p.t.iter())
+                    .map(|v| v.to_bits())
+                    .collect::<Vec<_>>()
+            };
+            assert_eq!(bits(&a.pose), bits(&b.pose));
+            assert!(
+                b.joint_trig().iter().all(|t| t.0.is_finite()),
+                "the FK's trigonometry is kept"
+            );
+            let s0 = unc.tcp_sigma_mm(&comp, &b.joints, &tool);
+            let s1 = unc.tcp_sigma_mm_trig(&comp, &b.joints, &tool, Some(b.joint_trig()));
+            assert_eq!(s0.to_bits(), s1.to_bits());
+            assert!(s0 > 0.01 && s0 < 10.0, "σ = {s0} mm");
+            done += 1;
+        }
+        assert!(done > 400, "{done} targets compensated");
     }
 }
