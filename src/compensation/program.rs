@@ -603,13 +603,24 @@ pub fn compensate_program(
         edits: Vec::new(),
     };
     let loaded = payload_compensators(program, &frames, comp, opts, &mut report.warnings);
+    let one =
+        |target| compensate_target(program, &frames, target, comp, &loaded, uncertainty, opts);
+    let targets = program.robtargets();
+    if rayon::current_num_threads() == 1 {
+        // One thread: each target's edits go straight into the module's list, and their
+        // vector is freed for the next target (kept until the end, the 100,000 small vectors
+        // of a large module were as many fresh pages as the list itself).
+        report.targets = Vec::with_capacity(targets.len());
+        for target in targets {
+            let (r, e) = one(target);
+            report.targets.push(r);
+            report.edits.extend(e);
+        }
+        return report;
+    }
     // Targets are independent: compensate them in parallel (rayon's pool; `--jobs` sizes it),
     // collected in source order so the output does not depend on the number of threads.
-    let (targets, edits): (Vec<TargetReport>, Vec<Vec<Edit>>) = program
-        .robtargets()
-        .par_iter()
-        .map(|target| compensate_target(program, &frames, target, comp, &loaded, uncertainty, opts))
-        .unzip();
+    let (targets, edits): (Vec<TargetReport>, Vec<Vec<Edit>>) = targets.par_iter().map(one).unzip();
     // Moved once into vectors of their final size (no growth by doubling: on a large module
     // that was two copies of the edits at the peak).
     report.targets = targets;
