@@ -410,8 +410,8 @@ pub fn check_program(
             }
             let mut r = TargetReport::blank(target);
             let resolved = resolve(target, &frames, comp, &popts, &mut r);
-            t.tool = r.tool.clone();
-            t.wobj = r.wobj.clone();
+            t.tool = r.tool.as_deref().map(str::to_string);
+            t.wobj = r.wobj.as_deref().map(str::to_string);
             t.warnings.extend(r.warnings.iter().cloned());
             let resolved = match resolved {
                 Ok(x) => x,

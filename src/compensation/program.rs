@@ -113,10 +113,13 @@ pub struct TargetReport {
     pub line: usize,
     /// Column of the literal's `[`.
     pub column: usize,
-    /// Tool used (as written).
-    pub tool: Option<String>,
+    /// Tool used (as written; the name is shared with the module's usages, not copied per
+    /// target).
+    #[serde(serialize_with = "shared_name")]
+    pub tool: Option<Arc<str>>,
     /// Work object used (as written; `wobj0` when none).
-    pub wobj: Option<String>,
+    #[serde(serialize_with = "shared_name")]
+    pub wobj: Option<Arc<str>>,
     /// Outcome.
     pub status: Status,
     /// Why it was left unchanged or failed.
@@ -146,6 +149,11 @@ pub struct TargetReport {
     pub conf_changed: bool,
     /// Warnings.
     pub warnings: Vec<String>,
+}
+
+/// A shared name serialised as the string it holds.
+fn shared_name<S: serde::Serializer>(name: &Option<Arc<str>>, s: S) -> Result<S::Ok, S::Error> {
+    name.as_deref().serialize(s)
 }
 
 impl TargetReport {
@@ -433,6 +441,8 @@ pub(crate) struct Frames<'a> {
     pub(crate) programs: Vec<&'a Program>,
     tools: Vec<(Arc<str>, Pose)>,
     wobjs: Vec<(Arc<str>, Pose)>,
+    /// `wobj0`, the work object of a move that names none (shared by the reports).
+    wobj0: Arc<str>,
 }
 
 /// The pose of `name` in `table` (a program has a handful of tools and work objects: a linear
@@ -459,6 +469,7 @@ impl<'a> Frames<'a> {
             programs,
             tools: Vec::new(),
             wobjs: Vec::new(),
+            wobj0: Arc::from("wobj0"),
         };
         let mut tool_names: Vec<Arc<str>> = default_tool.map(Arc::from).into_iter().collect();
         let mut wobj_names: Vec<Arc<str>> = vec![Arc::from(default_wobj.unwrap_or("wobj0"))];
@@ -778,7 +789,7 @@ pub(crate) fn resolve(
     // Usually every move uses the target with one tool/wobj pair: check that without building
     // the list of pairs.
     let mut motions = target.usages.iter().filter(|u| u.role.is_motion());
-    let same = |a: &Option<std::sync::Arc<str>>, b: &Option<std::sync::Arc<str>>| match (a, b) {
+    let same = |a: &Option<Arc<str>>, b: &Option<Arc<str>>| match (a, b) {
         (Some(a), Some(b)) => a.eq_ignore_ascii_case(b),
         (None, None) => true,
         _ => false,
@@ -788,8 +799,8 @@ pub(crate) fn resolve(
             .clone()
             .all(|u| same(&u.tool, &first.tool) && same(&u.wobj, &first.wobj))
     });
-    let one_pair = |t: &Option<std::sync::Arc<str>>, w: &Option<std::sync::Arc<str>>| match t {
-        Some(t) => Ok((t.to_string(), w.as_deref().map(str::to_string))),
+    let one_pair = |t: &Option<Arc<str>>, w: &Option<Arc<str>>| match t {
+        Some(t) => Ok((t.clone(), w.clone())),
         None => Err((
             Status::Failed,
             "the move instruction's tool argument was not found".to_string(),
@@ -803,7 +814,10 @@ pub(crate) fn resolve(
     let (tool_name, wobj_name) = match (single, pairs.as_slice()) {
         (Some(u), _) => one_pair(&u.tool, &u.wobj)?,
         (None, []) => match &opts.default_tool {
-            Some(t) => (t.clone(), opts.default_wobj.clone()),
+            Some(t) => (
+                Arc::from(t.as_str()),
+                opts.default_wobj.as_deref().map(Arc::from),
+            ),
             None => {
                 return Err((
                     Status::Unchanged,
@@ -848,7 +862,7 @@ pub(crate) fn resolve(
     let tool = frames.tool(&tool_name);
     let wobj = frames.wobj(wobj_name.as_deref());
     r.tool = Some(tool_name);
-    r.wobj = Some(wobj_name.unwrap_or_else(|| "wobj0".into()));
+    r.wobj = Some(wobj_name.unwrap_or_else(|| frames.wobj0.clone()));
     if let Some(why) = &opts.moving_base {
         return Err((Status::Failed, why.clone()));
     }

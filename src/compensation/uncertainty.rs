@@ -44,10 +44,12 @@ struct Scratch {
     jacobian: Vec<f64>,
     row: Vec<f64>,
     tmp: Vec<f64>,
-    /// The chain prepared for the last (uncertainty id, parameter vector): a program's targets
-    /// mostly share one tool, so the constant rotations' sines and cosines are evaluated once,
-    /// not once per target. [`PreparedChain::jacobian`] is bit-identical to [`Model::jacobian`].
-    chain: Option<(u64, Vec<f64>, PreparedChain)>,
+    /// The chain prepared for the last (uncertainty id, calibrated parameters, tool
+    /// translation): a program's targets mostly share one tool, so the constant rotations'
+    /// sines and cosines are evaluated once, not once per target, and the parameter vector
+    /// with the tool is built only when they change. [`PreparedChain::jacobian`] is
+    /// bit-identical to [`Model::jacobian`].
+    chain: Option<(u64, Vec<f64>, [u64; 3], PreparedChain)>,
     frames: JacobianScratch,
 }
 
@@ -167,27 +169,31 @@ impl Uncertainty {
             chain,
             frames,
         } = s;
-        p.clear();
-        p.extend_from_slice(comp.real_parameters());
-        if let Ok(t) = model.tcp_translation_params() {
-            let link = model.flange.link_from_tool0([tool.t.x, tool.t.y, tool.t.z]);
-            for k in 0..3 {
-                p[t[k]] = link[k];
-            }
-        }
-        let n = model.n_params();
-        let same = |c: &(u64, Vec<f64>, PreparedChain)| {
+        let real = comp.real_parameters();
+        let tool_bits = [tool.t.x, tool.t.y, tool.t.z].map(f64::to_bits);
+        let same = |c: &(u64, Vec<f64>, [u64; 3], PreparedChain)| {
             c.0 == self.id
-                && c.1.len() == p.len()
+                && c.2 == tool_bits
+                && c.1.len() == real.len()
                 && c.1
                     .iter()
-                    .zip(p.iter())
+                    .zip(real.iter())
                     .all(|(a, b)| a.to_bits() == b.to_bits())
         };
         if !chain.as_ref().is_some_and(same) {
-            *chain = Some((self.id, p.clone(), model.prepare(p)));
+            // The calibrated parameters with the tool as the chain's last translations.
+            p.clear();
+            p.extend_from_slice(real);
+            if let Ok(t) = model.tcp_translation_params() {
+                let link = model.flange.link_from_tool0([tool.t.x, tool.t.y, tool.t.z]);
+                for k in 0..3 {
+                    p[t[k]] = link[k];
+                }
+            }
+            *chain = Some((self.id, real.to_vec(), tool_bits, model.prepare(p)));
         }
-        let prepared = &chain.as_ref().expect("just prepared").2;
+        let n = model.n_params();
+        let prepared = &chain.as_ref().expect("just prepared").3;
         prepared.jacobian_with_trig(q, trig, false, j, frames);
         // σ² = Σ_r J_r Σ J_rᵀ over the three position rows.
         let k = self.params.len();
