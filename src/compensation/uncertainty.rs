@@ -26,10 +26,10 @@ pub struct Uncertainty {
     /// Posterior covariance over `params` (mm², mm·rad, rad²), row by row (`Σ[a][b]` at
     /// `a * k + b`).
     cov_rows: Vec<f64>,
-    /// Its Cholesky factor `Σ = L·Lᵀ`, the lower triangle row by row (`L[b][0..=b]`): then
-    /// `JΣJᵀ = |Lᵀ Jᵀ|²` costs half the full quadratic form and vectorises. `None` when the
+    /// Its Cholesky factor `Σ = L·Lᵀ`, the lower triangle column by column (`L[a..k][a]`):
+    /// then `JΣJᵀ = |Lᵀ Jᵀ|²` costs half the full quadratic form. `None` when the
     /// factorisation fails in rounding (the full form is used).
-    chol_rows: Option<Vec<f64>>,
+    chol_cols: Option<Vec<f64>>,
     /// Identifies this posterior (clones share it) for the per-thread prepared chain.
     id: u64,
 }
@@ -116,17 +116,17 @@ impl Uncertainty {
         });
         let k = params.len();
         let cov_rows = (0..k * k).map(|i| cov[(i / k, i % k)]).collect();
-        let chol_rows = cov.cholesky().map(|c| {
+        let chol_cols = cov.cholesky().map(|c| {
             let l = c.unpack();
             (0..k)
-                .flat_map(|b| (0..=b).map(move |a| (b, a)))
+                .flat_map(|a| (a..k).map(move |b| (b, a)))
                 .map(|ij| l[ij])
                 .collect()
         });
         Some(Uncertainty {
             params,
             cov_rows,
-            chol_rows,
+            chol_cols,
             id: NEXT_ID.fetch_add(1, Ordering::Relaxed),
         })
     }
@@ -203,33 +203,12 @@ impl Uncertainty {
             row.extend(self.params.iter().map(|&p| jr[p]));
         }
         let mut var = 0.0;
-        match &self.chol_rows {
-            Some(l) => {
-                // y_r = Lᵀ x_r for the three rows at once, accumulated row by row of L (each
-                // element in the order of b); J_r Σ J_rᵀ = |y_r|².
+        match &self.chol_cols {
+            Some(cols) => {
                 tmp.clear();
                 tmp.resize(3 * k, 0.0);
-                let (y0, rest) = tmp.split_at_mut(k);
-                let (y1, y2) = rest.split_at_mut(k);
-                let (x0, rest) = row.split_at(k);
-                let (x1, x2) = rest.split_at(k);
-                let mut at = 0;
-                for b in 0..k {
-                    let lb = &l[at..at + b + 1];
-                    at += b + 1;
-                    let (a0, a1, a2) = (x0[b], x1[b], x2[b]);
-                    // Equal-length slices, indexed: no bounds checks, and the three rows
-                    // vectorise (the same additions in the same order as element by element).
-                    let n = lb.len();
-                    let (v0, v1, v2) = (&mut y0[..n], &mut y1[..n], &mut y2[..n]);
-                    for i in 0..n {
-                        let lv = lb[i];
-                        v0[i] += lv * a0;
-                        v1[i] += lv * a1;
-                        v2[i] += lv * a2;
-                    }
-                }
-                for y in [&*y0, &*y1, &*y2] {
+                let (y0, y1, y2) = lower_transpose_times(cols, k, &row[..3 * k], tmp);
+                for y in [y0, y1, y2] {
                     var += y.iter().map(|y| y * y).sum::<f64>();
                 }
             }
@@ -246,6 +225,53 @@ impl Uncertainty {
         }
         var.max(0.0).sqrt()
     }
+}
+
+/// `y_r = Lᵀ x_r` for the three rows `x` (`3k` values) with `L` packed column by column
+/// (`L[a..k][a]`), into `out` (`3k` values): each `y_r[a] = Σ_{b ≥ a} L[b][a]·x_r[b]`
+/// accumulated from 0 in the order of `b`, i.e. exactly the additions of a row-by-row update
+/// of `y`. Two columns at a time share the loads of `x` and keep six sums in flight (the
+/// row-by-row form updated `y` in memory in short loops).
+fn lower_transpose_times<'o>(
+    cols: &[f64],
+    k: usize,
+    x: &[f64],
+    out: &'o mut [f64],
+) -> (&'o [f64], &'o [f64], &'o [f64]) {
+    let (x0, rest) = x.split_at(k);
+    let (x1, x2) = rest.split_at(k);
+    let (y0, rest) = out.split_at_mut(k);
+    let (y1, y2) = rest.split_at_mut(k);
+    let (mut at, mut a) = (0, 0);
+    while a + 1 < k {
+        // Column a has k − a entries (rows a…k−1), column a+1 the k − a − 1 after it.
+        let ca = &cols[at..at + (k - a)];
+        let cb = &cols[at + (k - a)..at + 2 * (k - a) - 1];
+        let l = ca[0];
+        let (mut p0, mut p1, mut p2) = (0.0 + l * x0[a], 0.0 + l * x1[a], 0.0 + l * x2[a]);
+        let (mut q0, mut q1, mut q2) = (0.0f64, 0.0f64, 0.0f64);
+        let m = cb.len();
+        let (ca, u0, u1, u2) = (&ca[1..], &x0[a + 1..k], &x1[a + 1..k], &x2[a + 1..k]);
+        let (ca, u0, u1, u2) = (&ca[..m], &u0[..m], &u1[..m], &u2[..m]);
+        for i in 0..m {
+            let (la, lb) = (ca[i], cb[i]);
+            p0 += la * u0[i];
+            p1 += la * u1[i];
+            p2 += la * u2[i];
+            q0 += lb * u0[i];
+            q1 += lb * u1[i];
+            q2 += lb * u2[i];
+        }
+        (y0[a], y1[a], y2[a]) = (p0, p1, p2);
+        (y0[a + 1], y1[a + 1], y2[a + 1]) = (q0, q1, q2);
+        at += 2 * (k - a) - 1;
+        a += 2;
+    }
+    if a < k {
+        let l = cols[at];
+        (y0[a], y1[a], y2[a]) = (0.0 + l * x0[a], 0.0 + l * x1[a], 0.0 + l * x2[a]);
+    }
+    (y0, y1, y2)
 }
 
 #[cfg(test)]
@@ -280,9 +306,9 @@ mod tests {
         let fast =
             Uncertainty::from_information(&m, cal.information.as_ref().unwrap(), &Prior::default())
                 .unwrap();
-        assert!(fast.chol_rows.is_some(), "the posterior factorises");
+        assert!(fast.chol_cols.is_some(), "the posterior factorises");
         let full = Uncertainty {
-            chol_rows: None,
+            chol_cols: None,
             ..fast.clone()
         };
         let tool = Pose::from_xyz_zyx(nalgebra::Vector3::new(20.0, -10.0, 180.0), 0.1, 0.2, 0.0);
@@ -374,5 +400,39 @@ mod tests {
             done += 1;
         }
         assert!(done > 400, "{done} targets compensated");
+    }
+
+    /// The column-pair product gives, bit for bit, the row-by-row update of `y = Lᵀx` it
+    /// replaced, for every size from 1 to 30 and random factors and rows.
+    #[test]
+    fn lower_transpose_product_equals_the_row_by_row_update() {
+        use rand::rngs::StdRng;
+        use rand::{RngExt, SeedableRng};
+        let mut rng = StdRng::seed_from_u64(3);
+        for k in 1..=30 {
+            // L[b][a], a ≤ b, row-packed for the reference, column-packed for the product.
+            let l: Vec<Vec<f64>> = (0..k)
+                .map(|b| (0..=b).map(|_| rng.random_range(-2.0..2.0)).collect())
+                .collect();
+            let cols: Vec<f64> = (0..k)
+                .flat_map(|a| (a..k).map(|b| l[b][a]).collect::<Vec<_>>())
+                .collect();
+            for _ in 0..50 {
+                let x: Vec<f64> = (0..3 * k).map(|_| rng.random_range(-1e3..1e3)).collect();
+                let mut want = vec![0.0; 3 * k];
+                for r in 0..3 {
+                    for b in 0..k {
+                        for a in 0..=b {
+                            want[r * k + a] += l[b][a] * x[r * k + b];
+                        }
+                    }
+                }
+                let mut out = vec![0.0; 3 * k];
+                let (y0, y1, y2) = lower_transpose_times(&cols, k, &x, &mut out);
+                let got: Vec<u64> = y0.iter().chain(y1).chain(y2).map(|v| v.to_bits()).collect();
+                let want: Vec<u64> = want.iter().map(|v| v.to_bits()).collect();
+                assert_eq!(got, want, "k = {k}");
+            }
+        }
     }
 }
