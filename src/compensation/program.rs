@@ -113,10 +113,13 @@ pub struct TargetReport {
     pub line: usize,
     /// Column of the literal's `[`.
     pub column: usize,
-    /// Tool used (as written).
-    pub tool: Option<String>,
+    /// Tool used (as written; the name is shared with the module's usages, not copied per
+    /// target).
+    #[serde(serialize_with = "shared_name")]
+    pub tool: Option<Arc<str>>,
     /// Work object used (as written; `wobj0` when none).
-    pub wobj: Option<String>,
+    #[serde(serialize_with = "shared_name")]
+    pub wobj: Option<Arc<str>>,
     /// Outcome.
     pub status: Status,
     /// Why it was left unchanged or failed.
@@ -146,6 +149,11 @@ pub struct TargetReport {
     pub conf_changed: bool,
     /// Warnings.
     pub warnings: Vec<String>,
+}
+
+/// A shared name serialised as the string it holds.
+fn shared_name<S: serde::Serializer>(name: &Option<Arc<str>>, s: S) -> Result<S::Ok, S::Error> {
+    name.as_deref().serialize(s)
 }
 
 impl TargetReport {
@@ -241,18 +249,24 @@ pub struct Summary {
 impl ProgramReport {
     /// Counts and statistics.
     pub fn summary(&self) -> Summary {
-        let done: Vec<&TargetReport> = self
-            .targets
-            .iter()
-            .filter(|t| t.status == Status::Compensated)
-            .collect();
-        let col = |f: fn(&TargetReport) -> Option<f64>| {
-            done.iter().filter_map(|t| f(t)).collect::<Vec<f64>>()
+        // One pass per figure over the compensated targets, one buffer for the two statistics
+        // (on 100,000 targets the per-figure vectors were fresh pages each).
+        let done = || {
+            self.targets
+                .iter()
+                .filter(|t| t.status == Status::Compensated)
         };
-        let maxf = |v: Vec<f64>| v.into_iter().fold(0.0, f64::max);
+        let mut col: Vec<f64> = Vec::new();
+        let mut stats = |f: fn(&TargetReport) -> Option<f64>| {
+            col.clear();
+            col.extend(done().filter_map(f));
+            ErrorStats::from_distances(&col)
+        };
+        let (before, after) = (stats(|t| t.before_mm), stats(|t| t.after_mm));
+        let maxf = |f: fn(&TargetReport) -> Option<f64>| done().filter_map(f).fold(0.0, f64::max);
         Summary {
             targets: self.targets.len(),
-            compensated: done.len(),
+            compensated: done().count(),
             unchanged: self
                 .targets
                 .iter()
@@ -264,11 +278,11 @@ impl ProgramReport {
                 .filter(|t| t.status == Status::Failed)
                 .count(),
             jointtargets: self.jointtargets,
-            before: ErrorStats::from_distances(&col(|t| t.before_mm)),
-            after: ErrorStats::from_distances(&col(|t| t.after_mm)),
-            before_max_deg: maxf(col(|t| t.before_deg)),
-            after_max_deg: maxf(col(|t| t.after_deg)),
-            uncertainty_max_mm: maxf(col(|t| t.uncertainty_mm)),
+            before,
+            after,
+            before_max_deg: maxf(|t| t.before_deg),
+            after_max_deg: maxf(|t| t.after_deg),
+            uncertainty_max_mm: maxf(|t| t.uncertainty_mm),
         }
     }
 }
@@ -427,6 +441,8 @@ pub(crate) struct Frames<'a> {
     pub(crate) programs: Vec<&'a Program>,
     tools: Vec<(Arc<str>, Pose)>,
     wobjs: Vec<(Arc<str>, Pose)>,
+    /// `wobj0`, the work object of a move that names none (shared by the reports).
+    wobj0: Arc<str>,
 }
 
 /// The pose of `name` in `table` (a program has a handful of tools and work objects: a linear
@@ -453,6 +469,7 @@ impl<'a> Frames<'a> {
             programs,
             tools: Vec::new(),
             wobjs: Vec::new(),
+            wobj0: Arc::from("wobj0"),
         };
         let mut tool_names: Vec<Arc<str>> = default_tool.map(Arc::from).into_iter().collect();
         let mut wobj_names: Vec<Arc<str>> = vec![Arc::from(default_wobj.unwrap_or("wobj0"))];
@@ -597,13 +614,24 @@ pub fn compensate_program(
         edits: Vec::new(),
     };
     let loaded = payload_compensators(program, &frames, comp, opts, &mut report.warnings);
+    let one =
+        |target| compensate_target(program, &frames, target, comp, &loaded, uncertainty, opts);
+    let targets = program.robtargets();
+    if rayon::current_num_threads() == 1 {
+        // One thread: each target's edits go straight into the module's list, and their
+        // vector is freed for the next target (kept until the end, the 100,000 small vectors
+        // of a large module were as many fresh pages as the list itself).
+        report.targets = Vec::with_capacity(targets.len());
+        for target in targets {
+            let (r, e) = one(target);
+            report.targets.push(r);
+            report.edits.extend(e);
+        }
+        return report;
+    }
     // Targets are independent: compensate them in parallel (rayon's pool; `--jobs` sizes it),
     // collected in source order so the output does not depend on the number of threads.
-    let (targets, edits): (Vec<TargetReport>, Vec<Vec<Edit>>) = program
-        .robtargets()
-        .par_iter()
-        .map(|target| compensate_target(program, &frames, target, comp, &loaded, uncertainty, opts))
-        .unzip();
+    let (targets, edits): (Vec<TargetReport>, Vec<Vec<Edit>>) = targets.par_iter().map(one).unzip();
     // Moved once into vectors of their final size (no growth by doubling: on a large module
     // that was two copies of the edits at the peak).
     report.targets = targets;
@@ -761,7 +789,7 @@ pub(crate) fn resolve(
     // Usually every move uses the target with one tool/wobj pair: check that without building
     // the list of pairs.
     let mut motions = target.usages.iter().filter(|u| u.role.is_motion());
-    let same = |a: &Option<std::sync::Arc<str>>, b: &Option<std::sync::Arc<str>>| match (a, b) {
+    let same = |a: &Option<Arc<str>>, b: &Option<Arc<str>>| match (a, b) {
         (Some(a), Some(b)) => a.eq_ignore_ascii_case(b),
         (None, None) => true,
         _ => false,
@@ -771,13 +799,25 @@ pub(crate) fn resolve(
             .clone()
             .all(|u| same(&u.tool, &first.tool) && same(&u.wobj, &first.wobj))
     });
+    let one_pair = |t: &Option<Arc<str>>, w: &Option<Arc<str>>| match t {
+        Some(t) => Ok((t.clone(), w.clone())),
+        None => Err((
+            Status::Failed,
+            "the move instruction's tool argument was not found".to_string(),
+        )),
+    };
+    // The one pair is read from its move (no list built, no names cloned).
     let pairs = match single {
-        Some(u) => vec![(u.tool.clone(), u.wobj.clone())],
+        Some(_) => Vec::new(),
         None => target.tool_wobj_pairs(),
     };
-    let (tool_name, wobj_name) = match pairs.as_slice() {
-        [] => match &opts.default_tool {
-            Some(t) => (t.clone(), opts.default_wobj.clone()),
+    let (tool_name, wobj_name) = match (single, pairs.as_slice()) {
+        (Some(u), _) => one_pair(&u.tool, &u.wobj)?,
+        (None, []) => match &opts.default_tool {
+            Some(t) => (
+                Arc::from(t.as_str()),
+                opts.default_wobj.as_deref().map(Arc::from),
+            ),
             None => {
                 return Err((
                     Status::Unchanged,
@@ -785,16 +825,8 @@ pub(crate) fn resolve(
                 ));
             }
         },
-        [(t, w)] => match t {
-            Some(t) => (t.to_string(), w.as_deref().map(str::to_string)),
-            None => {
-                return Err((
-                    Status::Failed,
-                    "the move instruction's tool argument was not found".into(),
-                ));
-            }
-        },
-        many => {
+        (None, [(t, w)]) => one_pair(t, w)?,
+        (None, many) => {
             let list: Vec<String> = many
                 .iter()
                 .map(|(t, w)| {
@@ -830,7 +862,7 @@ pub(crate) fn resolve(
     let tool = frames.tool(&tool_name);
     let wobj = frames.wobj(wobj_name.as_deref());
     r.tool = Some(tool_name);
-    r.wobj = Some(wobj_name.unwrap_or_else(|| "wobj0".into()));
+    r.wobj = Some(wobj_name.unwrap_or_else(|| frames.wobj0.clone()));
     if let Some(why) = &opts.moving_base {
         return Err((Status::Failed, why.clone()));
     }
@@ -896,7 +928,7 @@ fn redefine(
     r: &mut TargetReport,
 ) -> Result<Compensated, Outcome> {
     let res = comp
-        .compensate(&t.desired, &t.spec, &t.conf)
+        .compensate_recording(&t.desired, &t.spec, &t.conf, false)
         .map_err(|e| (Status::Failed, e.to_string()))?;
     r.before_mm = Some(res.before.position_mm);
     r.before_deg = Some(res.before.angle_rad.to_degrees());
@@ -928,7 +960,8 @@ fn write(
     let old_q = target.rot_values();
     let new_q = normalize_quaternion(in_obj_c.quaternion(), old_q).unwrap_or([1.0, 0.0, 0.0, 0.0]);
     let new_t = [in_obj_c.t.x, in_obj_c.t.y, in_obj_c.t.z];
-    let keep = comp.ik().fits(&res.joints, &t.conf);
+    // `res.conf` is the confdata of `res.joints` (the compensation's last step).
+    let keep = crate::ik::Ik::fits_with(&res.joints, &res.conf, &t.conf);
     let conf = if keep { t.conf } else { res.conf };
     r.conf_changed = !keep;
     if !keep {
@@ -1071,7 +1104,7 @@ fn verify(
             ToolSpec::Flange(p) => p,
             ToolSpec::MeasuredPoint => Pose::identity(),
         };
-        let s = u.tcp_sigma_mm(comp, &res.joints, &tool);
+        let s = u.tcp_sigma_mm_trig(comp, &res.joints, &tool, Some(res.joint_trig()));
         r.uncertainty_mm = Some(s);
         if s > opts.uncertainty_warn_mm {
             let m = comp.model().measurement_tool_mm;

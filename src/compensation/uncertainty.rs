@@ -14,7 +14,7 @@
 
 use super::Compensator;
 use crate::calibration::base_params;
-use crate::kinematics::{JacobianScratch, Model, OpKind, Pose, PreparedChain};
+use crate::kinematics::{JacobianScratch, JointAngleTrig, Model, OpKind, Pose, PreparedChain};
 use nalgebra::DMatrix;
 use std::sync::atomic::{AtomicU64, Ordering};
 
@@ -26,10 +26,10 @@ pub struct Uncertainty {
     /// Posterior covariance over `params` (mm², mm·rad, rad²), row by row (`Σ[a][b]` at
     /// `a * k + b`).
     cov_rows: Vec<f64>,
-    /// Its Cholesky factor `Σ = L·Lᵀ`, the lower triangle row by row (`L[b][0..=b]`): then
-    /// `JΣJᵀ = |Lᵀ Jᵀ|²` costs half the full quadratic form and vectorises. `None` when the
+    /// Its Cholesky factor `Σ = L·Lᵀ`, the lower triangle column by column (`L[a..k][a]`):
+    /// then `JΣJᵀ = |Lᵀ Jᵀ|²` costs half the full quadratic form. `None` when the
     /// factorisation fails in rounding (the full form is used).
-    chol_rows: Option<Vec<f64>>,
+    chol_cols: Option<Vec<f64>>,
     /// Identifies this posterior (clones share it) for the per-thread prepared chain.
     id: u64,
 }
@@ -44,10 +44,12 @@ struct Scratch {
     jacobian: Vec<f64>,
     row: Vec<f64>,
     tmp: Vec<f64>,
-    /// The chain prepared for the last (uncertainty id, parameter vector): a program's targets
-    /// mostly share one tool, so the constant rotations' sines and cosines are evaluated once,
-    /// not once per target. [`PreparedChain::jacobian`] is bit-identical to [`Model::jacobian`].
-    chain: Option<(u64, Vec<f64>, PreparedChain)>,
+    /// The chain prepared for the last (uncertainty id, calibrated parameters, tool
+    /// translation): a program's targets mostly share one tool, so the constant rotations'
+    /// sines and cosines are evaluated once, not once per target, and the parameter vector
+    /// with the tool is built only when they change. [`PreparedChain::jacobian`] is
+    /// bit-identical to [`Model::jacobian`].
+    chain: Option<(u64, Vec<f64>, [u64; 3], PreparedChain)>,
     frames: JacobianScratch,
 }
 
@@ -114,26 +116,39 @@ impl Uncertainty {
         });
         let k = params.len();
         let cov_rows = (0..k * k).map(|i| cov[(i / k, i % k)]).collect();
-        let chol_rows = cov.cholesky().map(|c| {
+        let chol_cols = cov.cholesky().map(|c| {
             let l = c.unpack();
             (0..k)
-                .flat_map(|b| (0..=b).map(move |a| (b, a)))
+                .flat_map(|a| (a..k).map(move |b| (b, a)))
                 .map(|ij| l[ij])
                 .collect()
         });
         Some(Uncertainty {
             params,
             cov_rows,
-            chol_rows,
+            chol_cols,
             id: NEXT_ID.fetch_add(1, Ordering::Relaxed),
         })
     }
 
     /// 1σ 3-D position uncertainty (mm) of the TCP `tool` (in the tool0 frame) at joints `q`.
     pub fn tcp_sigma_mm(&self, comp: &Compensator, q: &[f64; 6], tool: &Pose) -> f64 {
+        self.tcp_sigma_mm_trig(comp, q, tool, None)
+    }
+
+    /// [`Uncertainty::tcp_sigma_mm`] (the same value, bit for bit), with the joint rotations'
+    /// sines and cosines taken from `trig` where it holds their angles: a compensated target's
+    /// [`super::Compensated::joint_trig`], the calibrated FK at the same joints.
+    pub fn tcp_sigma_mm_trig(
+        &self,
+        comp: &Compensator,
+        q: &[f64; 6],
+        tool: &Pose,
+        trig: Option<&JointAngleTrig>,
+    ) -> f64 {
         SCRATCH.with(|s| {
             let mut s = s.borrow_mut();
-            self.tcp_sigma_mm_with(comp, q, tool, &mut s)
+            self.tcp_sigma_mm_with(comp, q, tool, trig, &mut s)
         })
     }
 
@@ -142,6 +157,7 @@ impl Uncertainty {
         comp: &Compensator,
         q: &[f64; 6],
         tool: &Pose,
+        trig: Option<&JointAngleTrig>,
         s: &mut Scratch,
     ) -> f64 {
         let model = comp.model();
@@ -153,28 +169,32 @@ impl Uncertainty {
             chain,
             frames,
         } = s;
-        p.clear();
-        p.extend_from_slice(comp.real_parameters());
-        if let Ok(t) = model.tcp_translation_params() {
-            let link = model.flange.link_from_tool0([tool.t.x, tool.t.y, tool.t.z]);
-            for k in 0..3 {
-                p[t[k]] = link[k];
-            }
-        }
-        let n = model.n_params();
-        let same = |c: &(u64, Vec<f64>, PreparedChain)| {
+        let real = comp.real_parameters();
+        let tool_bits = [tool.t.x, tool.t.y, tool.t.z].map(f64::to_bits);
+        let same = |c: &(u64, Vec<f64>, [u64; 3], PreparedChain)| {
             c.0 == self.id
-                && c.1.len() == p.len()
+                && c.2 == tool_bits
+                && c.1.len() == real.len()
                 && c.1
                     .iter()
-                    .zip(p.iter())
+                    .zip(real.iter())
                     .all(|(a, b)| a.to_bits() == b.to_bits())
         };
         if !chain.as_ref().is_some_and(same) {
-            *chain = Some((self.id, p.clone(), model.prepare(p)));
+            // The calibrated parameters with the tool as the chain's last translations.
+            p.clear();
+            p.extend_from_slice(real);
+            if let Ok(t) = model.tcp_translation_params() {
+                let link = model.flange.link_from_tool0([tool.t.x, tool.t.y, tool.t.z]);
+                for k in 0..3 {
+                    p[t[k]] = link[k];
+                }
+            }
+            *chain = Some((self.id, real.to_vec(), tool_bits, model.prepare(p)));
         }
-        let prepared = &chain.as_ref().expect("just prepared").2;
-        prepared.jacobian(q, false, j, frames);
+        let n = model.n_params();
+        let prepared = &chain.as_ref().expect("just prepared").3;
+        prepared.jacobian_with_trig(q, trig, false, j, frames);
         // σ² = Σ_r J_r Σ J_rᵀ over the three position rows.
         let k = self.params.len();
         row.clear();
@@ -183,33 +203,12 @@ impl Uncertainty {
             row.extend(self.params.iter().map(|&p| jr[p]));
         }
         let mut var = 0.0;
-        match &self.chol_rows {
-            Some(l) => {
-                // y_r = Lᵀ x_r for the three rows at once, accumulated row by row of L (each
-                // element in the order of b); J_r Σ J_rᵀ = |y_r|².
+        match &self.chol_cols {
+            Some(cols) => {
                 tmp.clear();
                 tmp.resize(3 * k, 0.0);
-                let (y0, rest) = tmp.split_at_mut(k);
-                let (y1, y2) = rest.split_at_mut(k);
-                let (x0, rest) = row.split_at(k);
-                let (x1, x2) = rest.split_at(k);
-                let mut at = 0;
-                for b in 0..k {
-                    let lb = &l[at..at + b + 1];
-                    at += b + 1;
-                    let (a0, a1, a2) = (x0[b], x1[b], x2[b]);
-                    // Equal-length slices, indexed: no bounds checks, and the three rows
-                    // vectorise (the same additions in the same order as element by element).
-                    let n = lb.len();
-                    let (v0, v1, v2) = (&mut y0[..n], &mut y1[..n], &mut y2[..n]);
-                    for i in 0..n {
-                        let lv = lb[i];
-                        v0[i] += lv * a0;
-                        v1[i] += lv * a1;
-                        v2[i] += lv * a2;
-                    }
-                }
-                for y in [&*y0, &*y1, &*y2] {
+                let (y0, y1, y2) = lower_transpose_times(cols, k, &row[..3 * k], tmp);
+                for y in [y0, y1, y2] {
                     var += y.iter().map(|y| y * y).sum::<f64>();
                 }
             }
@@ -228,11 +227,58 @@ impl Uncertainty {
     }
 }
 
+/// `y_r = Lᵀ x_r` for the three rows `x` (`3k` values) with `L` packed column by column
+/// (`L[a..k][a]`), into `out` (`3k` values): each `y_r[a] = Σ_{b ≥ a} L[b][a]·x_r[b]`
+/// accumulated from 0 in the order of `b`, i.e. exactly the additions of a row-by-row update
+/// of `y`. Two columns at a time share the loads of `x` and keep six sums in flight (the
+/// row-by-row form updated `y` in memory in short loops).
+fn lower_transpose_times<'o>(
+    cols: &[f64],
+    k: usize,
+    x: &[f64],
+    out: &'o mut [f64],
+) -> (&'o [f64], &'o [f64], &'o [f64]) {
+    let (x0, rest) = x.split_at(k);
+    let (x1, x2) = rest.split_at(k);
+    let (y0, rest) = out.split_at_mut(k);
+    let (y1, y2) = rest.split_at_mut(k);
+    let (mut at, mut a) = (0, 0);
+    while a + 1 < k {
+        // Column a has k − a entries (rows a…k−1), column a+1 the k − a − 1 after it.
+        let ca = &cols[at..at + (k - a)];
+        let cb = &cols[at + (k - a)..at + 2 * (k - a) - 1];
+        let l = ca[0];
+        let (mut p0, mut p1, mut p2) = (0.0 + l * x0[a], 0.0 + l * x1[a], 0.0 + l * x2[a]);
+        let (mut q0, mut q1, mut q2) = (0.0f64, 0.0f64, 0.0f64);
+        let m = cb.len();
+        let (ca, u0, u1, u2) = (&ca[1..], &x0[a + 1..k], &x1[a + 1..k], &x2[a + 1..k]);
+        let (ca, u0, u1, u2) = (&ca[..m], &u0[..m], &u1[..m], &u2[..m]);
+        for i in 0..m {
+            let (la, lb) = (ca[i], cb[i]);
+            p0 += la * u0[i];
+            p1 += la * u1[i];
+            p2 += la * u2[i];
+            q0 += lb * u0[i];
+            q1 += lb * u1[i];
+            q2 += lb * u2[i];
+        }
+        (y0[a], y1[a], y2[a]) = (p0, p1, p2);
+        (y0[a + 1], y1[a + 1], y2[a + 1]) = (q0, q1, q2);
+        at += 2 * (k - a) - 1;
+        a += 2;
+    }
+    if a < k {
+        let l = cols[at];
+        (y0[a], y1[a], y2[a]) = (0.0 + l * x0[a], 0.0 + l * x1[a], 0.0 + l * x2[a]);
+    }
+    (y0, y1, y2)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::calibration::{CalibrationOptions, Data, calibrate};
-    use crate::compensation::{CompensationOptions, ProgramFrame};
+    use crate::compensation::{Compensated, CompensationOptions, ProgramFrame};
     use crate::simulation::{Simulator, table35_campaign};
 
     /// The Cholesky form `|Lᵀ Jᵀ|²` gives the full quadratic form `J Σ Jᵀ` to rounding.
@@ -260,9 +306,9 @@ mod tests {
         let fast =
             Uncertainty::from_information(&m, cal.information.as_ref().unwrap(), &Prior::default())
                 .unwrap();
-        assert!(fast.chol_rows.is_some(), "the posterior factorises");
+        assert!(fast.chol_cols.is_some(), "the posterior factorises");
         let full = Uncertainty {
-            chol_rows: None,
+            chol_cols: None,
             ..fast.clone()
         };
         let tool = Pose::from_xyz_zyx(nalgebra::Vector3::new(20.0, -10.0, 180.0), 0.1, 0.2, 0.0);
@@ -285,7 +331,108 @@ mod tests {
         assert_eq!(fast.tcp_sigma_mm(&comp, &q, &tool).to_bits(), a.to_bits());
         assert!((a - b).abs() > 1e-4, "the tool changes σ: {a} vs {b} mm");
         let mut s = Scratch::default();
-        let uncached = fast.tcp_sigma_mm_with(&comp, &q, &other, &mut s);
+        let uncached = fast.tcp_sigma_mm_with(&comp, &q, &other, None, &mut s);
         assert_eq!(uncached.to_bits(), b.to_bits());
+    }
+
+    /// Per program target the compensation keeps no history and the uncertainty takes the
+    /// sines and cosines of the last calibrated FK: every other figure of the compensation, and
+    /// σ, are bit for bit those of `compensate` and `tcp_sigma_mm`, on 500 random targets.
+    #[test]
+    fn program_path_equals_the_general_path_bit_for_bit() {
+        let m = crate::robots::irb140();
+        let c = table35_campaign(&m, 30, 1);
+        let cal = calibrate(
+            &m,
+            &Data {
+                joints: &c.joints,
+                measured: &c.measured,
+                sigma: None,
+            },
+            &CalibrationOptions::default(),
+        )
+        .unwrap();
+        let comp = Compensator::new(
+            &m,
+            &cal.params,
+            ProgramFrame::Base,
+            CompensationOptions::default(),
+        )
+        .unwrap();
+        let unc =
+            Uncertainty::from_information(&m, cal.information.as_ref().unwrap(), &Prior::default())
+                .unwrap();
+        let tool = Pose::from_xyz_zyx(nalgebra::Vector3::new(20.0, -10.0, 180.0), 0.1, 0.2, 0.0);
+        let spec = crate::compensation::ToolSpec::Flange(tool);
+        let mut done = 0;
+        for q in Simulator::new(12).random_joints(&m, 500) {
+            let desired = comp.nominal_tcp(&q, &spec);
+            let conf = comp.ik().confdata(&q).unwrap();
+            let (Ok(a), Ok(b)) = (
+                comp.compensate(&desired, &spec, &conf),
+                comp.compensate_recording(&desired, &spec, &conf, false),
+            ) else {
+                continue;
+            };
+            assert!(b.history.is_empty() && a.history.len() == a.iterations + 1);
+            assert_eq!(
+                Compensated {
+                    history: Vec::new(),
+                    ..a.clone()
+                },
+                b
+            );
+            let bits = |p: &Pose| {
+                p.r.iter()
+                    .chain(p.t.iter())
+                    .map(|v| v.to_bits())
+                    .collect::<Vec<_>>()
+            };
+            assert_eq!(bits(&a.pose), bits(&b.pose));
+            assert!(
+                b.joint_trig().iter().all(|t| t.0.is_finite()),
+                "the FK's trigonometry is kept"
+            );
+            let s0 = unc.tcp_sigma_mm(&comp, &b.joints, &tool);
+            let s1 = unc.tcp_sigma_mm_trig(&comp, &b.joints, &tool, Some(b.joint_trig()));
+            assert_eq!(s0.to_bits(), s1.to_bits());
+            assert!(s0 > 0.01 && s0 < 10.0, "σ = {s0} mm");
+            done += 1;
+        }
+        assert!(done > 400, "{done} targets compensated");
+    }
+
+    /// The column-pair product gives, bit for bit, the row-by-row update of `y = Lᵀx` it
+    /// replaced, for every size from 1 to 30 and random factors and rows.
+    #[test]
+    fn lower_transpose_product_equals_the_row_by_row_update() {
+        use rand::rngs::StdRng;
+        use rand::{RngExt, SeedableRng};
+        let mut rng = StdRng::seed_from_u64(3);
+        for k in 1..=30 {
+            // L[b][a], a ≤ b, row-packed for the reference, column-packed for the product.
+            let l: Vec<Vec<f64>> = (0..k)
+                .map(|b| (0..=b).map(|_| rng.random_range(-2.0..2.0)).collect())
+                .collect();
+            let cols: Vec<f64> = (0..k)
+                .flat_map(|a| (a..k).map(|b| l[b][a]).collect::<Vec<_>>())
+                .collect();
+            for _ in 0..50 {
+                let x: Vec<f64> = (0..3 * k).map(|_| rng.random_range(-1e3..1e3)).collect();
+                let mut want = vec![0.0; 3 * k];
+                for r in 0..3 {
+                    for b in 0..k {
+                        for a in 0..=b {
+                            want[r * k + a] += l[b][a] * x[r * k + b];
+                        }
+                    }
+                }
+                let mut out = vec![0.0; 3 * k];
+                let (y0, y1, y2) = lower_transpose_times(&cols, k, &x, &mut out);
+                let got: Vec<u64> = y0.iter().chain(y1).chain(y2).map(|v| v.to_bits()).collect();
+                let want: Vec<u64> = want.iter().map(|v| v.to_bits()).collect();
+                assert_eq!(got, want, "k = {k}");
+            }
+        }
     }
 }
