@@ -344,7 +344,9 @@ impl UsagePool {
 #[derive(Default)]
 struct IdSet {
     order: Vec<u32>,
-    /// Boxed: one `IdSet` per declaration of the task, and few of them need it.
+    /// Boxed: one `IdSet` per declaration of the task, and few of them need it (8 bytes
+    /// instead of a 32-byte empty set in each).
+    #[allow(clippy::box_collection)]
     set: Option<Box<HashSet<u32, NodeHash>>>,
 }
 
