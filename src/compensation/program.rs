@@ -630,25 +630,17 @@ pub fn compensate_program(
         return report;
     }
     // Targets are independent: compensate them in parallel (rayon's pool; `--jobs` sizes it),
-    // a chunk at a time, collected in source order so the output does not depend on the
-    // number of threads. Each chunk's per-target edit vectors are appended and freed before
-    // the next, as on one thread (kept to the end, they were as much memory again as the
-    // module's list).
-    report.targets = Vec::with_capacity(targets.len());
-    let mut done: Vec<(TargetReport, Vec<Edit>)> = Vec::with_capacity(PARALLEL_CHUNK);
-    for chunk in targets.chunks(PARALLEL_CHUNK) {
-        chunk.par_iter().map(one).collect_into_vec(&mut done);
-        for (r, e) in done.drain(..) {
-            report.targets.push(r);
-            report.edits.extend(e);
-        }
+    // collected in source order so the output does not depend on the number of threads.
+    let (targets, edits): (Vec<TargetReport>, Vec<Vec<Edit>>) = targets.par_iter().map(one).unzip();
+    // Moved once into vectors of their final size (no growth by doubling: on a large module
+    // that was two copies of the edits at the peak).
+    report.targets = targets;
+    report.edits = Vec::with_capacity(edits.iter().map(Vec::len).sum());
+    for e in edits {
+        report.edits.extend(e);
     }
     report
 }
-
-/// Targets compensated in parallel between two appends to the module's report: enough work
-/// for every thread between the joins (a target is a few microseconds).
-const PARALLEL_CHUNK: usize = 4096;
 
 /// One compensator per tool (lower-case name) carrying that tool's payload, when the
 /// calibration has joint compliance (empty otherwise: every target uses `comp`). Warnings about
