@@ -281,9 +281,9 @@ mod tests {
     use crate::compensation::{Compensated, CompensationOptions, ProgramFrame};
     use crate::simulation::{Simulator, table35_campaign};
 
-    /// The Cholesky form `|Lᵀ Jᵀ|²` gives the full quadratic form `J Σ Jᵀ` to rounding.
-    #[test]
-    fn cholesky_form_equals_the_full_quadratic_form() {
+    /// The simulated IRB 140 of SPEC §5 (30 poses) calibrated: its model, compensator and
+    /// uncertainty.
+    fn calibrated_irb140() -> (Model, Compensator, Uncertainty) {
         let m = crate::robots::irb140();
         let c = table35_campaign(&m, 30, 1);
         let cal = calibrate(
@@ -303,9 +303,16 @@ mod tests {
             CompensationOptions::default(),
         )
         .unwrap();
-        let fast =
+        let unc =
             Uncertainty::from_information(&m, cal.information.as_ref().unwrap(), &Prior::default())
                 .unwrap();
+        (m, comp, unc)
+    }
+
+    /// The Cholesky form `|Lᵀ Jᵀ|²` gives the full quadratic form `J Σ Jᵀ` to rounding.
+    #[test]
+    fn cholesky_form_equals_the_full_quadratic_form() {
+        let (m, comp, fast) = calibrated_irb140();
         assert!(fast.chol_cols.is_some(), "the posterior factorises");
         let full = Uncertainty {
             chol_cols: None,
@@ -340,28 +347,7 @@ mod tests {
     /// σ, are bit for bit those of `compensate` and `tcp_sigma_mm`, on 500 random targets.
     #[test]
     fn program_path_equals_the_general_path_bit_for_bit() {
-        let m = crate::robots::irb140();
-        let c = table35_campaign(&m, 30, 1);
-        let cal = calibrate(
-            &m,
-            &Data {
-                joints: &c.joints,
-                measured: &c.measured,
-                sigma: None,
-            },
-            &CalibrationOptions::default(),
-        )
-        .unwrap();
-        let comp = Compensator::new(
-            &m,
-            &cal.params,
-            ProgramFrame::Base,
-            CompensationOptions::default(),
-        )
-        .unwrap();
-        let unc =
-            Uncertainty::from_information(&m, cal.information.as_ref().unwrap(), &Prior::default())
-                .unwrap();
+        let (m, comp, unc) = calibrated_irb140();
         let tool = Pose::from_xyz_zyx(nalgebra::Vector3::new(20.0, -10.0, 180.0), 0.1, 0.2, 0.0);
         let spec = crate::compensation::ToolSpec::Flange(tool);
         let mut done = 0;
