@@ -256,6 +256,63 @@ fn each_task_knows_its_robot_from_sys_and_moc() {
 }
 
 #[test]
+fn the_tree_keeps_of_each_module_only_the_target_reports_it_prints() {
+    use rapidfix::compensation::job::{Settings, TreeOutput, TreeRequest, compensate_tree};
+    use rapidfix::compensation::program::Status;
+    let tmp = tempfile::tempdir().unwrap();
+    let root = tmp.path().join("cell");
+    two_robot_cell(&root);
+    let specs = [
+        backup::CalibrationSpec {
+            task: Some("T_ROB1".into()),
+            path: calibration("irb120", tmp.path()),
+        },
+        backup::CalibrationSpec {
+            task: Some("TASK2".into()),
+            path: calibration("irb140", tmp.path()),
+        },
+    ];
+    let settings = Settings::default();
+    let run = compensate_tree(
+        &TreeRequest {
+            root: &root,
+            specs: &specs,
+            with: &[],
+            output: TreeOutput::OutDir(tmp.path().join("out")),
+            dry_run: false,
+            allow_partial: false,
+            jobs: Some(2),
+            settings: &settings,
+        },
+        &mut |_| {},
+    )
+    .expect("runs");
+    assert!(run.written);
+    let compensated: usize = run.modules.iter().map(|m| m.summary.compensated).sum();
+    assert_eq!(compensated, 24, "12 targets per robot");
+    // Each module's report keeps the failures, warnings and deflections (what the tree's
+    // report prints), here none, and the room of the others is given back: on a backup of
+    // many modules that room was the largest part of the peak memory (52.6 MB of modules:
+    // 310 -> 247 MB).
+    for m in &run.modules {
+        assert!(
+            m.report.targets.iter().all(|t| t.status == Status::Failed
+                || !t.warnings.is_empty()
+                || t.deflection_mm.is_some()),
+            "{}",
+            m.path.display()
+        );
+        assert_eq!(
+            m.report.targets.capacity(),
+            m.report.targets.len(),
+            "{}",
+            m.path.display()
+        );
+        assert!(m.report.edits.is_empty());
+    }
+}
+
+#[test]
 fn a_multimove_backup_compensates_each_task_with_its_own_calibration() {
     let tmp = tempfile::tempdir().unwrap();
     let root = tmp.path().join("cell");

@@ -489,6 +489,9 @@ pub fn compensate_tree(
             report.targets.retain(|t| {
                 t.status == Status::Failed || !t.warnings.is_empty() || t.deflection_mm.is_some()
             });
+            // What is kept is a few targets of the module's thousands: give the rest's room
+            // back (retain keeps the capacity, and a backup has many modules).
+            report.targets.shrink_to_fit();
             modules_run.push(TreeModule {
                 path: path.clone(),
                 canon,
