@@ -357,3 +357,47 @@ fn a_task_folder_of_300_modules_finds_a_tool_declared_in_the_last() {
             .all(|r| r["tool"] == "tLast" && r["reachable"] == true)
     );
 }
+
+/// Modules are read several at a time; the error is still the first in the order given, and
+/// the modules come back in that order.
+#[test]
+fn a_task_read_in_parallel_keeps_its_order_and_names_its_first_bad_module() {
+    let tmp = tempfile::tempdir().unwrap();
+    let mut paths = Vec::new();
+    for k in 0..12 {
+        let p = tmp.path().join(format!("M{k}.mod"));
+        let text = match k {
+            // Not modules: a CSV and a truncated module.
+            4 => "q1,q2,q3\n1,2,3\n".to_string(),
+            9 => "MODULE M9\r\n  CONST robtarget p:=[[1,2,3],[1,0,0,0]".to_string(),
+            _ => format!(
+                "MODULE M{k}\r\n  CONST robtarget p{k}:=[[{k},2,3],[1,0,0,0],[0,0,0,0],[9E9,9E9,9E9,9E9,9E9,9E9]];\r\nENDMODULE\r\n"
+            ),
+        };
+        std::fs::write(&p, text).unwrap();
+        paths.push(p);
+    }
+    for _ in 0..5 {
+        let e = rapid::read_modules(&paths).unwrap_err().to_string();
+        assert!(e.contains("M4.mod"), "{e}");
+    }
+    let good: Vec<_> = paths
+        .iter()
+        .enumerate()
+        .filter(|(k, _)| *k != 4 && *k != 9)
+        .map(|(_, p)| p.clone())
+        .collect();
+    let modules = rapid::read_modules(&good).unwrap();
+    let names: Vec<&str> = modules
+        .iter()
+        .map(|m| m.modules()[0].name.as_str())
+        .collect();
+    assert_eq!(
+        names,
+        ["M0", "M1", "M2", "M3", "M5", "M6", "M7", "M8", "M10", "M11"]
+    );
+    // The first target's x is the module's number: the programs are the files'.
+    for (m, k) in modules.iter().zip([0, 1, 2, 3, 5, 6, 7, 8, 10, 11]) {
+        assert!((m.robtargets()[0].trans_values()[0] - k as f64).abs() < 1e-12);
+    }
+}

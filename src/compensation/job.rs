@@ -446,7 +446,8 @@ pub fn compensate_tree(
         };
         let opts = settings.program_options(&placement);
         let paths: Vec<PathBuf> = task.modules.iter().chain(req.with).cloned().collect();
-        let mut modules = rapid::read_modules(&paths)?;
+        // Read on the run's pool: `--jobs` bounds the reading too.
+        let mut modules = pool.install(|| rapid::read_modules(&paths))?;
         for (p, m) in paths.iter().zip(&modules) {
             if let Some(mark) = rapid::mark::find(m.source()) {
                 return Err(JobError::Refused(format!(

@@ -92,11 +92,15 @@ pub fn read_module(path: &Path) -> Result<Program, RapidError> {
     Ok(program)
 }
 
-/// Reads the modules of one task ([`read_module`] each), in `paths` order; an error is the first
-/// in that order. (Reading several at a time was tried: 20 % faster on a 10 MB backup, within
-/// the noise on 50 MB, and 7 % more peak memory, which is the scarcer resource there.)
+/// Reads the modules of one task ([`read_module`] each), several at a time on the current rayon
+/// pool, and returns them in `paths` order; an error is the first in that order, whatever the
+/// threads did. (On the 52.6 MB bench backup: `compensate --out-dir` 2.25–2.54 s → 1.93–1.98 s,
+/// peak RSS +1.2 %, 2026-12-20; when tried before the model was smaller it cost 7–11 % more
+/// peak memory.)
 pub fn read_modules(paths: &[std::path::PathBuf]) -> Result<Vec<Program>, RapidError> {
-    paths.iter().map(|p| read_module(p)).collect()
+    use rayon::prelude::*;
+    let read: Vec<Result<Program, RapidError>> = paths.par_iter().map(|p| read_module(p)).collect();
+    read.into_iter().collect()
 }
 
 /// An error unless `program` holds a module (`MODULE name … ENDMODULE`): random bytes, an empty
