@@ -777,6 +777,16 @@ struct PreparedOp {
     sin_cos: (f64, f64),
 }
 
+impl PreparedOp {
+    /// `sin`/`cos` of `value + q` by angle addition from the parameter's own sine and cosine
+    /// and the joint value's `(sin q, cos q)` (equal to `sin_cos` of the sum to rounding).
+    #[inline(always)]
+    fn added_sin_cos(&self, (sq, cq): (f64, f64)) -> (f64, f64) {
+        let (sp, cp) = self.sin_cos;
+        (sp * cq + cp * sq, cp * cq - sp * sq)
+    }
+}
+
 /// A chain with its parameter values fixed, for evaluating [`Model::fk`] and
 /// [`Model::jacobian`] at many joint values with the same parameters (identification passes
 /// over every pose): the sine and cosine of every rotation without a joint variable are
@@ -833,9 +843,7 @@ impl PreparedChain {
             Some(j) => match trig {
                 // sin/cos(p + q) by angle addition from the pose's table.
                 Trig::Addition(t) if j < 6 && op.kind.is_rotation() => {
-                    let (sq, cq) = t[j];
-                    let (sp, cp) = op.sin_cos;
-                    let sc = (sp * cq + cp * sq, cp * cq - sp * sq);
+                    let sc = op.added_sin_cos(t[j]);
                     let (a, b) = rotation_columns(op.kind);
                     rotate_columns_sc(&mut pose.r, a, b, sc);
                 }
@@ -1018,21 +1026,14 @@ impl PreparedChain {
                 }
                 let (sn, cs) = match op.joint {
                     Some(j) => match qsc {
-                        Some(tab) if j < 6 => {
-                            let (sq, cq) = tab[j];
-                            let (sp, cp) = op.sin_cos;
-                            (sp * cq + cp * sq, cp * cq - sp * sq)
-                        }
+                        Some(tab) if j < 6 => op.added_sin_cos(tab[j]),
                         _ => (op.value + q[j]).sin_cos(),
                     },
                     None => op.sin_cos,
                 };
-                // S ← Rot_a(θ)·S: rows (and components of t) b, d rotate.
-                let (b, d) = match a {
-                    0 => (1, 2),
-                    1 => (2, 0),
-                    _ => (0, 1),
-                };
+                // S ← Rot_a(θ)·S: rows (and components of t) b, d rotate (the columns a
+                // rotation about the axis turns).
+                let (b, d) = rotation_columns(op.kind);
                 let (rb, rd) = (m[b], m[d]);
                 for j in 0..3 {
                     m[b][j] = cs * rb[j] - sn * rd[j];
