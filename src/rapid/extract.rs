@@ -41,6 +41,19 @@ pub(crate) fn build(file: &str, src: Vec<u8>) -> (Program, Vec<RapidError>) {
 /// [`build`] for sources of at most `limit` bytes; a larger one is a [`SyntaxProblem::TooLarge`]
 /// at its first byte and a program without targets (it still writes back byte for byte).
 fn build_within(file: &str, src: Vec<u8>, limit: usize) -> (Program, Vec<RapidError>) {
+    let (program, errors, _) = build_with(file, src, limit, true);
+    (program, errors)
+}
+
+/// [`build_within`]; `fast`: plain robtarget declarations are read from their bytes
+/// ([`Builder::compact_declaration`]), else every statement from its tokens (the tests compare
+/// the two). Also returns how many declarations were read from their bytes.
+fn build_with(
+    file: &str,
+    src: Vec<u8>,
+    limit: usize,
+    fast: bool,
+) -> (Program, Vec<RapidError>, usize) {
     if src.len() > limit {
         let lines = LineIndex::new(&src);
         let problem = SyntaxProblem::TooLarge {
@@ -54,6 +67,7 @@ fn build_within(file: &str, src: Vec<u8>, limit: usize) -> (Program, Vec<RapidEr
         return (
             program(file, src, lines, Found::default(), Vec::new()),
             vec![error],
+            0,
         );
     }
     let (brackets, line_feeds) = (count_byte(&src, b'['), count_byte(&src, b'\n'));
@@ -62,7 +76,7 @@ fn build_within(file: &str, src: Vec<u8>, limit: usize) -> (Program, Vec<RapidEr
     let mut comments = Vec::new();
     let mut problems: Vec<Problem> = Vec::new();
     // The builder borrows names from `src`: it is done before `src` moves.
-    let found = {
+    let (found, compact) = {
         let mut b = Builder::default();
         // At most this many robtarget literals: reserving avoids regrowing
         // (and copying) the large `RobTarget`s.
@@ -76,7 +90,7 @@ fn build_within(file: &str, src: Vec<u8>, limit: usize) -> (Program, Vec<RapidEr
         let mut stmts = Vec::new();
         let mut has_endmodule = false;
         let mut unbalanced = false;
-        for t in &mut lexer {
+        while let Some(t) = lexer.next() {
             if t.kind.is_trivia() {
                 lines.add_token(&src, t);
                 if t.kind == TokenKind::Comment && t.span.slice(&src).windows(2).any(|w| w == b"[[")
@@ -92,6 +106,17 @@ fn build_within(file: &str, src: Vec<u8>, limit: usize) -> (Program, Vec<RapidEr
                 has_endmodule = true;
             }
             if unbalanced {
+                continue;
+            }
+            // A statement starts here: a plain robtarget declaration on one line is read
+            // straight from its bytes, as the tokens would read it.
+            if fast
+                && stream.len() == 0
+                && t.kind == TokenKind::Ident
+                && let Some(end) =
+                    b.compact_declaration(&src, t.span.start, cutter.routine(), &lines)
+            {
+                lexer.jump(end);
                 continue;
             }
             stream.push(t);
@@ -128,7 +153,7 @@ fn build_within(file: &str, src: Vec<u8>, limit: usize) -> (Program, Vec<RapidEr
             }
         }
         b.found.has_endmodule = has_endmodule;
-        b.found
+        (b.found, b.compact_declarations)
     };
     let mut found = found;
     found.shrink();
@@ -142,7 +167,7 @@ fn build_within(file: &str, src: Vec<u8>, limit: usize) -> (Program, Vec<RapidEr
             problem,
         })
         .collect();
-    (program(file, src, lines, found, commented), errors)
+    (program(file, src, lines, found, commented), errors, compact)
 }
 
 fn program(
@@ -158,7 +183,7 @@ fn program(
         tokens: OnceLock::new(),
         lines,
         modules: found.modules,
-        declarations: found.decls,
+        declarations: found.decls.into_vec(),
         robtargets: found.robtargets,
         jointtargets: found.jointtargets,
         tools: found.tools,
@@ -172,13 +197,91 @@ fn program(
     }
 }
 
+/// Elements in each chunk of a [`Chunked`] after the first.
+const CHUNK: usize = 4096;
+
+/// A vector grown in chunks of [`CHUNK`] elements: what it holds is never copied to regrow
+/// (a `Vec` grown by doubling copies it up to twice and holds up to twice its room at the
+/// last doubling), and [`Chunked::into_vec`] makes it one vector of exactly its length. The
+/// first chunk grows as a `Vec` does, to [`CHUNK`], so a small file pays for no more than it
+/// holds.
+struct Chunked<T> {
+    chunks: Vec<Vec<T>>,
+    len: usize,
+}
+
+impl<T> Default for Chunked<T> {
+    fn default() -> Self {
+        Chunked {
+            chunks: Vec::new(),
+            len: 0,
+        }
+    }
+}
+
+impl<T> Chunked<T> {
+    fn len(&self) -> usize {
+        self.len
+    }
+
+    fn push(&mut self, value: T) {
+        match self.chunks.last_mut() {
+            Some(last) if last.len() < CHUNK => last.push(value),
+            _ => {
+                let mut chunk = if self.chunks.is_empty() {
+                    Vec::new()
+                } else {
+                    Vec::with_capacity(CHUNK)
+                };
+                chunk.push(value);
+                self.chunks.push(chunk);
+            }
+        }
+        self.len += 1;
+    }
+
+    fn iter(&self) -> impl Iterator<Item = &T> + '_ {
+        self.chunks.iter().flatten()
+    }
+
+    /// One vector of the elements in order, of capacity their number (the first chunk
+    /// itself, shrunk, when there is one).
+    fn into_vec(mut self) -> Vec<T> {
+        if self.chunks.len() <= 1 {
+            let mut v = self.chunks.pop().unwrap_or_default();
+            v.shrink_to_fit();
+            return v;
+        }
+        let mut v = Vec::with_capacity(self.len);
+        for chunk in self.chunks {
+            v.extend(chunk);
+        }
+        v
+    }
+}
+
+impl<T> std::ops::Index<usize> for Chunked<T> {
+    type Output = T;
+
+    fn index(&self, i: usize) -> &T {
+        &self.chunks[i / CHUNK][i % CHUNK]
+    }
+}
+
+impl<T> std::ops::IndexMut<usize> for Chunked<T> {
+    fn index_mut(&mut self, i: usize) -> &mut T {
+        &mut self.chunks[i / CHUNK][i % CHUNK]
+    }
+}
+
 /// What the builder extracts: the data model of the [`Program`].
 #[derive(Default)]
 struct Found {
     /// An `ENDMODULE` keyword is among the significant tokens.
     has_endmodule: bool,
     modules: Vec<ModuleHeader>,
-    decls: Vec<Declaration>,
+    /// Chunked while parsing: a module of declared targets holds one per target.
+    decls: Chunked<Declaration>,
     robtargets: Vec<RobTarget>,
     jointtargets: Vec<JointTarget>,
     tools: Vec<ToolData>,
@@ -194,7 +297,6 @@ impl Found {
     /// the model lives as long as the program, often beside the other modules of a task.
     fn shrink(&mut self) {
         self.modules.shrink_to_fit();
-        self.decls.shrink_to_fit();
         self.robtargets.shrink_to_fit();
         self.jointtargets.shrink_to_fit();
         self.tools.shrink_to_fit();
@@ -217,7 +319,7 @@ struct Builder<'a> {
     /// Names of the statement being read, resolved once.
     statement_names: StatementNames,
     /// Per declaration: its literals and the references to it.
-    lits: Vec<Literals>,
+    lits: Chunked<Literals>,
     /// (declaration, element index) → its [`DataLink`] in `found.links`, for arrays
     /// initialised from names: a move to `Arr{3}` reaches the third name only.
     element_links: HashMap<(usize, Vec<usize>), usize>,
@@ -227,13 +329,37 @@ struct Builder<'a> {
     /// shared allocation per distinct text.
     texts: HashMap<&'a [u8], Arc<str>, BuildHasherDefault<NameHasher>>,
     /// The statements that are not declarations, read once all declarations are known.
-    deferred: Vec<Deferred>,
+    deferred: Chunked<Deferred>,
     /// Routines of the deferred statements.
     routines: Vec<std::rc::Rc<str>>,
     /// Reused storage for the arguments of an instruction.
     args: Args,
     /// The routine of the last declaration read in one, and its shared name.
     routine_name: Option<(std::rc::Rc<str>, Arc<str>)>,
+    /// The last resolutions of names, by a hash of the name ([`name_slot`]): (name, routine
+    /// as the address of its shared name, declaration). Moves name the same speed, zone, tool
+    /// and work object again and again; this answers them from a few kilobytes instead of the
+    /// name table (a cache miss per name in a module of 100,000 targets). Only used once every
+    /// declaration is known ([`Builder::read_deferred`]), so an answer never goes stale.
+    name_cache: Vec<Option<CachedName<'a>>>,
+    /// Declarations read by [`Builder::compact_declaration`].
+    compact_declarations: usize,
+}
+
+/// A name resolved from a routine (the address of its shared name, null at module level).
+type CachedName<'a> = (&'a [u8], *const u8, Option<usize>);
+
+/// Slots of [`Builder::name_cache`] (a power of two).
+const NAME_CACHE: usize = 256;
+
+/// The slot of a name in [`Builder::name_cache`]: its last eight bytes with ASCII case folded
+/// (`| 0x20`, so names equal but for case share a slot) and its length, multiplied.
+fn name_slot(name: &[u8]) -> usize {
+    let n = name.len().min(8);
+    let mut w = [0u8; 8];
+    w[..n].copy_from_slice(&name[name.len() - n..]);
+    let x = (u64::from_le_bytes(w) | 0x2020_2020_2020_2020) ^ (name.len() as u64);
+    (x.wrapping_mul(0x9e37_79b9_7f4a_7c15) >> (64 - NAME_CACHE.trailing_zeros())) as usize
 }
 
 /// Which list of the model a declaration's literals go to.
@@ -664,6 +790,63 @@ fn plain_robtarget(s: &Stream, open: usize) -> Option<(Span, RtValues)> {
     (i == close).then(|| (Span::new(s.span(open).start, s.span(close).end), v))
 }
 
+/// The robtarget literal written compactly (no trivia) from byte `open` of `src`: the byte
+/// after its last `]` and its numbers with their spans, which are what [`plain_robtarget`]
+/// reads from the tokens of such a text: each number is a sign or none, then a number as the
+/// lexer ends it ([`super::lexer::number_end`]), followed by `,` or `]`. `None` for any other
+/// text.
+fn compact_robtarget(src: &[u8], open: usize) -> Option<(usize, RtValues)> {
+    let mut i = open;
+    let expect = |i: &mut usize, c: u8| {
+        let ok = src.get(*i) == Some(&c);
+        *i += 1;
+        ok
+    };
+    if !expect(&mut i, b'[') {
+        return None;
+    }
+    let mut v: RtValues = Default::default();
+    for (g, part) in [&mut v.0[..], &mut v.1[..], &mut v.2[..], &mut v.3[..]]
+        .into_iter()
+        .enumerate()
+    {
+        if (g > 0 && !expect(&mut i, b',')) || !expect(&mut i, b'[') {
+            return None;
+        }
+        let len = part.len();
+        for (k, slot) in part.iter_mut().enumerate() {
+            let start = i;
+            let negative = match src.get(i) {
+                Some(b'-') => {
+                    i += 1;
+                    true
+                }
+                Some(b'+') => {
+                    i += 1;
+                    false
+                }
+                _ => false,
+            };
+            let digits = i;
+            let starts_number = match src.get(i) {
+                Some(c) if c.is_ascii_digit() => true,
+                Some(b'.') => src.get(i + 1).is_some_and(u8::is_ascii_digit),
+                _ => false,
+            };
+            if !starts_number {
+                return None;
+            }
+            i = super::lexer::number_end(src, i);
+            let value = number_value(&src[digits..i])?;
+            *slot = Num::new(if negative { -value } else { value }, Span::new(start, i))?;
+            if !expect(&mut i, if k + 1 < len { b',' } else { b']' }) {
+                return None;
+            }
+        }
+    }
+    expect(&mut i, b']').then_some((i, v))
+}
+
 /// The spans of the 17 numbers of the robtarget literal at `span` of `src` (its `[` starts a
 /// token), each from its sign (if any) to the end of its digits: the spans [`plain_robtarget`]
 /// and the aggregate walk ([`robtarget_values`]) give, since both accept exactly the tokens
@@ -896,6 +1079,113 @@ impl<'a> Builder<'a> {
         }
     }
 
+    /// Reads the statement starting at byte `at` when it is a plain robtarget declaration
+    /// written on one line, `[LOCAL|TASK] CONST|PERS|VAR robtarget name := [[x,y,z],[q1,q2,q3,q4],
+    /// [c1,c4,c6,cx],[e1,…,e6]];` with spaces or tabs between the words and around `:=` and
+    /// `;`, the literal without any (as generators write it), no array dimensions and no word
+    /// that is a block keyword; `routine` is the routine being read. Then it registers the
+    /// declaration and its target exactly as [`Builder::read_statements`] does from the
+    /// statement's tokens, and returns the byte after the `;`. `None` (nothing registered)
+    /// for any other text, which the tokens then read. Only called where a statement starts
+    /// (no token of the text before it is pending).
+    fn compact_declaration(
+        &mut self,
+        src: &'a [u8],
+        at: usize,
+        routine: &Option<std::rc::Rc<str>>,
+        lines: &LineIndex,
+    ) -> Option<usize> {
+        use super::lexer::ident_end;
+        use super::parser::is_block_keyword;
+        let spaces = |i: &mut usize| {
+            while matches!(src.get(*i), Some(b' ' | b'\t')) {
+                *i += 1;
+            }
+        };
+        let word = |i: &mut usize| -> Option<&'a [u8]> {
+            let e = ident_end(src, *i)?;
+            let w = &src[*i..e];
+            *i = e;
+            (!is_block_keyword(w)).then_some(w)
+        };
+        let mut i = at;
+        let mut first = word(&mut i)?;
+        let scope = if first.eq_ignore_ascii_case(b"local") {
+            Scope::Local
+        } else if first.eq_ignore_ascii_case(b"task") {
+            Scope::Task
+        } else {
+            Scope::Global
+        };
+        if scope != Scope::Global {
+            spaces(&mut i);
+            first = word(&mut i)?;
+        }
+        let storage = if first.eq_ignore_ascii_case(b"const") {
+            Storage::Const
+        } else if first.eq_ignore_ascii_case(b"pers") {
+            Storage::Pers
+        } else if first.eq_ignore_ascii_case(b"var") {
+            Storage::Var
+        } else {
+            return None;
+        };
+        spaces(&mut i);
+        if !word(&mut i)?.eq_ignore_ascii_case(b"robtarget") {
+            return None;
+        }
+        spaces(&mut i);
+        let name_start = i;
+        let ident = word(&mut i)?;
+        spaces(&mut i);
+        if src.get(i..i + 2) != Some(b":=") {
+            return None;
+        }
+        i += 2;
+        spaces(&mut i);
+        let open = i;
+        let (close, v) = compact_robtarget(src, open)?;
+        i = close;
+        spaces(&mut i);
+        if src.get(i) != Some(&b';') {
+            return None;
+        }
+        let end = i + 1;
+        // As `declaration`, `read_statements` and `declaration_literals` register it.
+        let name: Arc<str> = Arc::from(std::str::from_utf8(ident).ok()?);
+        let decl = Declaration {
+            name: name.clone(),
+            type_name: std::borrow::Cow::Borrowed("robtarget"),
+            storage,
+            scope,
+            routine: routine.as_ref().map(|r| self.routine_name(r)),
+            dims: Box::default(),
+            line: lines.line(name_start),
+            span: Span::new(at, end),
+        };
+        let idx = self.found.decls.len();
+        self.names.insert(ident, idx);
+        let start = self.found.robtargets.len() as u32;
+        self.found.decls.push(decl);
+        self.lits.push(Literals {
+            start,
+            end: start,
+            refs: 0,
+            list: List::Rob,
+        });
+        self.push_robtarget(
+            lines,
+            Span::new(open, close),
+            v,
+            Some(name),
+            None,
+            None,
+            Some(idx),
+        );
+        self.compact_declarations += 1;
+        Some(end)
+    }
+
     /// Reads the statements that are not declarations (instructions, assignments,
     /// expressions), in source order, once every declaration is known: a move may
     /// come before the declaration of its target.
@@ -903,7 +1193,7 @@ impl<'a> Builder<'a> {
         let deferred = std::mem::take(&mut self.deferred);
         let routines = std::mem::take(&mut self.routines);
         let mut s = Stream::empty(src);
-        for d in &deferred {
+        for d in deferred.iter() {
             s.clear();
             let end = d.end as usize;
             let mut lexer = Lexer::at(src, d.start as usize);
@@ -944,7 +1234,7 @@ impl<'a> Builder<'a> {
             };
             self.statement(&s, &st, d.after_dot, lines);
         }
-        for l in &self.lits {
+        for l in self.lits.iter() {
             let (range, refs) = (l.start as usize..l.end as usize, l.refs as usize);
             match l.list {
                 List::Rob => {
@@ -1300,6 +1590,33 @@ impl<'a> Builder<'a> {
         })
     }
 
+    /// [`Builder::resolve`] answered from [`Builder::name_cache`] when the same name was
+    /// resolved from the same routine before (the same answer: every declaration is known).
+    fn resolve_cached(
+        &mut self,
+        s: &Stream<'a>,
+        name_at: usize,
+        routine: &Option<std::rc::Rc<str>>,
+    ) -> Option<usize> {
+        let name = s.text(name_at);
+        let r = routine
+            .as_ref()
+            .map_or(std::ptr::null(), |r| std::rc::Rc::as_ptr(r) as *const u8);
+        if self.name_cache.is_empty() {
+            self.name_cache = vec![None; NAME_CACHE];
+        }
+        let k = name_slot(name);
+        if let Some((n, rp, d)) = self.name_cache[k]
+            && rp == r
+            && n.eq_ignore_ascii_case(name)
+        {
+            return d;
+        }
+        let d = self.resolve(s, name_at, routine);
+        self.name_cache[k] = Some((name, r, d));
+        d
+    }
+
     /// The declaration a name (bytes) resolves to from `routine` (module level when `None`).
     fn resolve_name(&self, name: &[u8], routine: Option<&str>) -> Option<usize> {
         let candidates = self.names.get(name);
@@ -1326,7 +1643,7 @@ impl<'a> Builder<'a> {
                 s.is_op(i - 1, b".")
             };
             let resolved = if s.kind(i) == Some(TokenKind::Ident) && !dot_before {
-                let d = self.resolve(s, i, &st.routine);
+                let d = self.resolve_cached(s, i, &st.routine);
                 if let Some(d) = d {
                     self.lits[d].refs += 1;
                 }
@@ -2186,6 +2503,110 @@ mod tests {
             out.push((format!("{name} (spaced)"), spaced));
         }
         Some(out)
+    }
+
+    /// The program and the problems of `src`, with plain robtarget declarations read from
+    /// their bytes or not, and how many were.
+    fn both_ways(name: &str, src: &[u8]) -> (String, String, usize) {
+        let describe = |(p, errors, n): (Program, Vec<RapidError>, usize)| {
+            let errors: Vec<String> = errors.iter().map(|e| e.to_string()).collect();
+            (format!("{p:?} {errors:?}"), n)
+        };
+        let (fast, n) = describe(build_with(
+            name,
+            src.to_vec(),
+            crate::rapid::model::MAX_SOURCE_BYTES,
+            true,
+        ));
+        let (tokens, none) = describe(build_with(
+            name,
+            src.to_vec(),
+            crate::rapid::model::MAX_SOURCE_BYTES,
+            false,
+        ));
+        assert_eq!(none, 0);
+        (fast, tokens, n)
+    }
+
+    #[test]
+    fn declarations_read_from_their_bytes_are_those_read_from_their_tokens() {
+        let rt = "[[1,-2.5,+3],[.5,0.5e0,1.,-0],[0,-1,0,1],[9E9,9E+09,9.0000E+09,9e9,9E9,1]]";
+        let mut cases: Vec<String> = [
+            "MODULE m\r\n CONST robtarget p := RT;\r\n PROC main()\r\n MoveL p, v10, z1, tool0;\r\n ENDPROC\r\nENDMODULE",
+            "CONST robtarget p := RT;LOCAL PERS robtarget q:=RT ;\tTASK VAR robtarget r\t:=\tRT\t;",
+            "PROC a() VAR robtarget p := RT; MoveL p, v, z, t; ENDPROC PROC b() VAR robtarget p := RT; ENDPROC",
+            "CONST robtarget p := RT; ! comment\r\nCONST robtarget p := RT;",
+            "CONST robtarget if := RT; CONST robtarget ENDMODULE := RT; CONST robtarget x := RT;",
+            "CONST robtarget p := [[1,2],[1,0,0,0],[0,0,0,0],[9E9,9E9,9E9,9E9,9E9,9E9]];",
+            "CONST robtarget p := [[1,2,3],[1,0,0,0],[0,0,0,0],[9E9,9E9,9E9,9E9,9E9,1e]];",
+            "CONST robtarget p := [[1,2,3],[1,0,0,0],[0,0,0,0],[9E9,9E9,9E9,9E9,9E9,1.5.3]];",
+            "CONST robtarget p := [[1,2,3],[1,0,0,0],[0,0,0,0],[9E9,9E9,9E9,9E9,9E9,--1]];",
+            "CONST robtarget p := [[1,2,3],[1,0,0,0],[0,0,0,0],[9E9,9E9,9E9,9E9,9E9,1]] x;",
+            "CONST robtarget p := RT",
+            "CONST robtarget p{2} := [RT,RT]; CONST robtarget q := RT; p2 := q;",
+            "CONST robtarget_x p := RT; CONST num p := 1; CONST robtarget p := RT;",
+            "CONST robtarget p := RT;; CONST robtarget p := RT; MODULE x CONST robtarget y := RT;",
+            "a. CONST robtarget p := RT; IF x THEN CONST robtarget q := RT; ENDIF",
+            "CONST ROBTARGET P_1 := RT; MoveJ p_1, v, z, t;",
+            "CONST robtarget p := [[1,2,3],[1,0,0,0],[0,0,0,0],[9E9,9E9,9E9,9E9,9E9,99999999999999999999]];",
+            "CONST robtarget p := [[1,2,3],[1,0,0,0],[0,0,0,0],[9E9,9E9,9E9,9E9,9E9,1e400]];",
+            "CONST robtarget p := [[1,2,3],[1,0,0,0],[0,0,0,0],[9E9,9E9,9E9,9E9,9E9,9E9]]\r\n;",
+            "CONST robtarget p := RT; [ CONST robtarget q := RT;",
+        ]
+        .iter()
+        .map(|c| c.replace("RT", rt))
+        .collect();
+        // Random statement soups of the same pieces.
+        let pieces = [
+            "CONST robtarget p := RT;",
+            "CONST robtarget q:=RT;",
+            "LOCAL VAR robtarget p := RT;",
+            "PERS robtarget r := [[1,2,3],[1,0,0,0],[0,0,0,0],[9E9,9E9,9E9,9E9,9E9]];",
+            "PROC a()",
+            "ENDPROC",
+            "MoveL p, v1000, z10, tool0;",
+            "MoveL q, v1000, z10, tool0\\WObj:=w;",
+            "IF x THEN",
+            "ENDIF",
+            "p := q;",
+            " ",
+            "\r\n",
+            "! c\r\n",
+            "(",
+            ")",
+            ";",
+            ".",
+            "MODULE m",
+            "ENDMODULE",
+        ];
+        let mut next = super::super::xorshift(0x5851_f42d_4c95_7f2d);
+        for _ in 0..3000 {
+            let len = 1 + next() % 12;
+            let text: String = (0..len)
+                .map(|_| pieces[(next() % pieces.len() as u64) as usize])
+                .collect();
+            cases.push(text.replace("RT", rt));
+        }
+        let mut read = 0;
+        for (k, src) in cases.iter().enumerate() {
+            let (fast, tokens, n) = both_ways(&format!("case{k}.mod"), src.as_bytes());
+            assert_eq!(fast, tokens, "{src}");
+            read += n;
+        }
+        assert!(read > 1000, "{read}");
+        let Some(sources) = corpus_sources() else {
+            return;
+        };
+        let mut read = 0;
+        for (name, src) in sources {
+            let (fast, tokens, n) = both_ways(&name, &src);
+            assert!(fast == tokens, "{name}: the two ways differ");
+            read += n;
+        }
+        assert!(
+            read > 1000,
+            "declarations read from their bytes in the corpus: {read}"
+        );
     }
 
     #[test]

@@ -151,6 +151,22 @@ static IDENT_BYTE: [bool; 256] = {
     t
 };
 
+/// End of the identifier starting at `i` (`[A-Za-z_][A-Za-z0-9_]*`, as the lexer reads
+/// one), or `None` when none starts there.
+pub(crate) fn ident_end(src: &[u8], i: usize) -> Option<usize> {
+    match src.get(i) {
+        Some(c) if c.is_ascii_alphabetic() || *c == b'_' => {}
+        _ => return None,
+    }
+    let mut e = i + 1;
+    while let Some(&c) = src.get(e)
+        && IDENT_BYTE[usize::from(c)]
+    {
+        e += 1;
+    }
+    Some(e)
+}
+
 /// One-byte operators and punctuation (`:`, `<`, `>` may start two-byte ones).
 const fn is_single_op(b: u8) -> bool {
     matches!(
@@ -215,6 +231,13 @@ impl<'a> Lexer<'a> {
             saw_nul: false,
             problems: Vec::new(),
         }
+    }
+
+    /// Goes on at byte `pos` (a token boundary past the last token given): the
+    /// bytes between were read by the caller, and are trivia-free plain text
+    /// that raises no problem.
+    pub fn jump(&mut self, pos: usize) {
+        self.pos = pos.max(self.pos);
     }
 
     /// A lexer starting at byte `pos` of `src`, which must be a token boundary

@@ -382,6 +382,11 @@ enum Cut {
 /// block keyword. Separators: `then do else endif endwhile endfor endtest
 /// endproc endfunc endtrap endmodule endrecord backward undo error default`;
 /// starters: `if elseif while for test case record module proc func trap`.
+/// True for an identifier that cuts statements (a block keyword, see [`cut_of`]).
+pub(crate) fn is_block_keyword(ident: &[u8]) -> bool {
+    cut_of(ident).is_some()
+}
+
 fn cut_of(ident: &[u8]) -> Option<Cut> {
     const LONGEST: usize = 9;
     if ident.len() < 2 || ident.len() > LONGEST {
@@ -547,6 +552,11 @@ impl Cutter {
         }
         self.start = start;
         self.i = i;
+    }
+
+    /// The routine being read (`None` at module level).
+    pub fn routine(&self) -> &Option<Rc<str>> {
+        &self.routine
     }
 
     /// True when every token of `s` is in a returned statement.

@@ -16,11 +16,18 @@ pub const POSITION_DECIMALS: usize = 6;
 /// Decimals written for quaternion components: 1e-9.
 pub const QUATERNION_DECIMALS: usize = 9;
 
-/// One replacement: the bytes of `span` become `text`.
+/// One replacement: the bytes of [`Edit::span`] become [`Edit::text`].
+///
+/// The span is kept as two `u32` offsets (an edit is 24 bytes: a compensated target's 7 to
+/// 11 edits are held twice while `compensate` collects them). A span that does not fit
+/// (past [`super::model::MAX_SOURCE_BYTES`], which the parser never gives) is kept as an
+/// inverted span, which [`apply_edits`] reports as out of bounds: never a wrong offset.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Edit {
-    /// Bytes replaced.
-    pub span: Span,
+    /// First byte replaced.
+    start: u32,
+    /// One past the last byte replaced.
+    end: u32,
     /// Replacement text (ASCII for numbers).
     text: EditText,
 }
@@ -28,10 +35,24 @@ pub struct Edit {
 impl Edit {
     /// An edit replacing `span` by `text`.
     pub fn new(span: Span, text: impl Into<String>) -> Edit {
-        Edit {
-            span,
-            text: EditText::from(text.into().as_str()),
+        Edit::with_text(span, EditText::from(text.into().as_str()))
+    }
+
+    fn with_text(span: Span, text: EditText) -> Edit {
+        match (u32::try_from(span.start), u32::try_from(span.end)) {
+            (Ok(start), Ok(end)) => Edit { start, end, text },
+            // Inverted: `apply_edits` rejects it (see the type's doc).
+            _ => Edit {
+                start: u32::MAX,
+                end: 0,
+                text,
+            },
         }
+    }
+
+    /// Bytes replaced (an inverted span for one that did not fit, see the type's doc).
+    pub fn span(&self) -> Span {
+        Span::new(self.start as usize, self.end as usize)
     }
 
     /// The replacement text.
@@ -46,7 +67,7 @@ impl Edit {
 const INLINE_TEXT: usize = 14;
 
 /// The text of an [`Edit`]: short texts (the numbers of a compensated target, 7 to 11 per
-/// target) inline, so an edit is 32 bytes and no allocation; longer ones on the heap (boxed
+/// target) inline, so an edit is 24 bytes and no allocation; longer ones on the heap (boxed
 /// twice so that the rare case does not make every edit larger).
 #[derive(Clone, PartialEq, Eq)]
 enum EditText {
@@ -113,7 +134,7 @@ impl std::fmt::Debug for EditText {
 /// must lie inside `src` and must not overlap (two empty insertions at the
 /// same offset are also rejected).
 pub fn apply_edits(src: &[u8], edits: &[Edit]) -> Result<Vec<u8>, RapidError> {
-    let key = |e: &Edit| (e.span.start, e.span.end);
+    let key = |e: &Edit| (e.start, e.end);
     // Edits of the targets in source order come sorted: then no sorted copy is made.
     if edits.is_sorted_by_key(key) {
         return apply_sorted(src, edits.iter());
@@ -128,29 +149,36 @@ fn apply_sorted<'e>(
     src: &[u8],
     sorted: impl Iterator<Item = &'e Edit> + Clone,
 ) -> Result<Vec<u8>, RapidError> {
-    let extra: usize = sorted.clone().map(|e| e.text.as_bytes().len()).sum();
-    let mut out = Vec::with_capacity(src.len() + extra);
+    // Exactly the output's length when the edits are valid (each replaces its span).
+    let (added, removed) = sorted.clone().fold((0usize, 0usize), |(a, r), e| {
+        (
+            a + e.text.as_bytes().len(),
+            r + e.end.saturating_sub(e.start) as usize,
+        )
+    });
+    let mut out = Vec::with_capacity((src.len() + added).saturating_sub(removed));
     let mut pos = 0;
     let mut prev: Option<Span> = None;
     for e in sorted {
-        if e.span.start > e.span.end || e.span.end > src.len() {
+        let span = e.span();
+        if span.start > span.end || span.end > src.len() {
             return Err(RapidError::EditOutOfBounds {
-                span: e.span,
+                span,
                 len: src.len(),
             });
         }
         if let Some(p) = prev
-            && (e.span.start < p.end || (e.span.start == p.start && e.span.start == p.end))
+            && (span.start < p.end || (span.start == p.start && span.start == p.end))
         {
             return Err(RapidError::OverlappingEdits {
                 first: p,
-                second: e.span,
+                second: span,
             });
         }
-        out.extend_from_slice(&src[pos..e.span.start]);
+        out.extend_from_slice(&src[pos..span.start]);
         out.extend_from_slice(e.text.as_bytes());
-        pos = e.span.end;
-        prev = Some(e.span);
+        pos = span.end;
+        prev = Some(span);
     }
     out.extend_from_slice(&src[pos..]);
     Ok(out)
@@ -356,13 +384,7 @@ fn number_edit_read_back(num: Num, new: f64, decimals: usize) -> (Option<Edit>, 
     };
     let half_step = 0.5 * 10f64.powi(-(decimals as i32));
     if (written - num.value).abs() > half_step {
-        (
-            Some(Edit {
-                span: num.span(),
-                text,
-            }),
-            written,
-        )
+        (Some(Edit::with_text(num.span(), text)), written)
     } else {
         (None, num.value)
     }
@@ -639,8 +661,15 @@ mod tests {
     }
 
     #[test]
-    fn an_edit_is_32_bytes() {
-        assert_eq!(std::mem::size_of::<Edit>(), 32);
+    fn an_edit_is_24_bytes() {
+        assert_eq!(std::mem::size_of::<Edit>(), 24);
+        // A span past `u32` offsets is refused when applied, never cut to a wrong offset.
+        let far = Edit::new(Span::new(1 << 33, (1 << 33) + 1), "1");
+        assert_eq!(far.span(), Span::new(u32::MAX as usize, 0));
+        assert!(matches!(
+            apply_edits(b"abc", &[far]),
+            Err(RapidError::EditOutOfBounds { .. })
+        ));
         let long = "-1234567890.123456";
         assert_eq!(Edit::new(Span::new(0, 1), long).text(), long);
     }
