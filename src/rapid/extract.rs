@@ -47,7 +47,8 @@ fn build_within(file: &str, src: Vec<u8>, limit: usize) -> (Program, Vec<RapidEr
 
 /// [`build_within`]; `fast`: plain robtarget declarations are read from their bytes
 /// ([`Builder::compact_declaration`]), else every statement from its tokens (the tests compare
-/// the two). Also returns how many declarations were read from their bytes.
+/// the two); so are plain statements kept for later ([`Builder::plain_statement`]). Also
+/// returns how many statements were read from their bytes.
 fn build_with(
     file: &str,
     src: Vec<u8>,
@@ -119,6 +120,15 @@ fn build_with(
                 lexer.jump(end);
                 continue;
             }
+            // So is a plain statement (a move) kept for later.
+            if fast
+                && stream.len() == 0
+                && t.kind == TokenKind::Ident
+                && let Some(end) = b.plain_statement(&src, t.span.start, cutter.routine())
+            {
+                lexer.jump(end);
+                continue;
+            }
             stream.push(t);
             if stream.has_bracket_problem() {
                 unbalanced = true;
@@ -153,7 +163,7 @@ fn build_with(
             }
         }
         b.found.has_endmodule = has_endmodule;
-        (b.found, b.compact_declarations)
+        (b.found, b.from_bytes)
     };
     let mut found = found;
     found.shrink();
@@ -342,8 +352,9 @@ struct Builder<'a> {
     /// name table (a cache miss per name in a module of 100,000 targets). Only used once every
     /// declaration is known ([`Builder::read_deferred`]), so an answer never goes stale.
     name_cache: Vec<Option<CachedName<'a>>>,
-    /// Declarations read by [`Builder::compact_declaration`].
-    compact_declarations: usize,
+    /// Statements read from their bytes ([`Builder::compact_declaration`],
+    /// [`Builder::plain_statement`]).
+    from_bytes: usize,
 }
 
 /// A name resolved from a routine (the address of its shared name, null at module level).
@@ -836,8 +847,9 @@ fn compact_robtarget(src: &[u8], open: usize) -> Option<(usize, RtValues)> {
             if !starts_number {
                 return None;
             }
-            i = super::lexer::number_end(src, i);
-            let value = number_value(&src[digits..i])?;
+            let (end, value) = super::lexer::number_at(src, digits);
+            i = end;
+            let value = value?;
             *slot = Num::new(if negative { -value } else { value }, Span::new(start, i))?;
             if !expect(&mut i, if k + 1 < len { b',' } else { b']' }) {
                 return None;
@@ -1058,24 +1070,96 @@ impl<'a> Builder<'a> {
                 }
                 continue;
             }
-            let routine = match &st.routine {
-                None => NO_ROUTINE,
-                Some(r) => match self.routines.last() {
-                    Some(last) if std::rc::Rc::ptr_eq(last, r) => self.routines.len() as u32 - 1,
-                    _ => {
-                        self.routines.push(r.clone());
-                        self.routines.len() as u32 - 1
-                    }
-                },
-            };
             let span = s.range_span(st.start, st.end);
-            // Sources are at most `u32::MAX` bytes (`build_within`).
-            self.deferred.push(Deferred {
-                start: span.start as u32,
-                end: span.end as u32,
-                routine,
-                after_dot: st.start > 0 && s.is_op(st.start - 1, b"."),
-            });
+            let after_dot = st.start > 0 && s.is_op(st.start - 1, b".");
+            self.defer(span, &st.routine, after_dot);
+        }
+    }
+
+    /// Keeps the statement at `span` of routine `routine` to be read after the declarations.
+    fn defer(&mut self, span: Span, routine: &Option<std::rc::Rc<str>>, after_dot: bool) {
+        let routine = match routine {
+            None => NO_ROUTINE,
+            Some(r) => match self.routines.last() {
+                Some(last) if std::rc::Rc::ptr_eq(last, r) => self.routines.len() as u32 - 1,
+                _ => {
+                    self.routines.push(r.clone());
+                    self.routines.len() as u32 - 1
+                }
+            },
+        };
+        // Sources are at most `u32::MAX` bytes (`build_within`).
+        self.deferred.push(Deferred {
+            start: span.start as u32,
+            end: span.end as u32,
+            routine,
+            after_dot,
+        });
+    }
+
+    /// Keeps the statement starting at byte `at` to be read after the declarations, as
+    /// [`Builder::read_statements`] keeps it, when its text shows at once where it ends and
+    /// that it is not a declaration: an identifier that is not a declaration's first word,
+    /// then, on the same line, only identifiers that are no block keyword, numbers, spaces,
+    /// tabs, `,` `\\` `:=` `.` `+` `-` `*` `/` `=` and balanced `(` `)` `{` `}`, up to a `;`
+    /// outside them (a move `MoveL p10, v1000, z10, tool0\\WObj:=wobj0;`). Returns the byte
+    /// after the `;`; `None` (nothing kept) for any other text, which the tokens then read.
+    /// Only called where a statement starts (no token of the text before it is pending);
+    /// `routine` is the routine being read.
+    fn plain_statement(
+        &mut self,
+        src: &[u8],
+        at: usize,
+        routine: &Option<std::rc::Rc<str>>,
+    ) -> Option<usize> {
+        use super::lexer::{ident_end, number_end};
+        use super::parser::is_block_keyword;
+        let first_end = ident_end(src, at)?;
+        let first = &src[at..first_end];
+        if ["local", "task", "const", "pers", "var"]
+            .iter()
+            .any(|k| first.eq_ignore_ascii_case(k.as_bytes()))
+            || is_block_keyword(first)
+        {
+            return None;
+        }
+        let mut open = [0u8; 8];
+        let mut depth = 0;
+        let mut i = first_end;
+        loop {
+            let c = *src.get(i)?;
+            match c {
+                b'A'..=b'Z' | b'a'..=b'z' | b'_' => {
+                    let e = ident_end(src, i)?;
+                    if is_block_keyword(&src[i..e]) {
+                        return None;
+                    }
+                    i = e;
+                }
+                b'0'..=b'9' => i = number_end(src, i),
+                b'.' if src.get(i + 1).is_some_and(u8::is_ascii_digit) => i = number_end(src, i),
+                b' ' | b'\t' | b',' | b'\\' | b'.' | b'+' | b'-' | b'*' | b'/' | b'=' => i += 1,
+                b':' if src.get(i + 1) == Some(&b'=') => i += 2,
+                b'(' | b'{' => {
+                    *open.get_mut(depth)? = c;
+                    depth += 1;
+                    i += 1;
+                }
+                b')' | b'}' => {
+                    let want = if c == b')' { b'(' } else { b'{' };
+                    if depth == 0 || open[depth - 1] != want {
+                        return None;
+                    }
+                    depth -= 1;
+                    i += 1;
+                }
+                b';' if depth == 0 => {
+                    self.defer(Span::new(at, i + 1), routine, false);
+                    self.from_bytes += 1;
+                    return Some(i + 1);
+                }
+                _ => return None,
+            }
         }
     }
 
@@ -1182,7 +1266,7 @@ impl<'a> Builder<'a> {
             None,
             Some(idx),
         );
-        self.compact_declarations += 1;
+        self.from_bytes += 1;
         Some(end)
     }
 
@@ -2566,6 +2650,13 @@ mod tests {
             "ENDPROC",
             "MoveL p, v1000, z10, tool0;",
             "MoveL q, v1000, z10, tool0\\WObj:=w;",
+            "MoveL Offs(p,1,2,-3.5), v1000, fine, tool{2}\\WObj:=w;",
+            "MoveL RelTool(q, 0, 0, 10 \\Rz:=45), v1000, z10, t;",
+            "a := Offs",
+            "x := y{2}.trans.x + .5 * 2E3;",
+            "ConfL\\Off;",
+            "lbl:",
+            "SearchL \\Stop, di1, p, q, v100, tool0;",
             "IF x THEN",
             "ENDIF",
             "p := q;",

@@ -395,6 +395,68 @@ pub(crate) fn number_end(src: &[u8], mut i: usize) -> usize {
     i
 }
 
+/// The end of the number starting at `i` and its value: `(number_end(src, i),
+/// number_value(&src[i..end]))` in one pass over its digits (the value is then the exact
+/// fast path of [`number_value`] when it applies, else [`number_value`] itself).
+pub(crate) fn number_at(src: &[u8], i: usize) -> (usize, Option<f64>) {
+    let n = src.len();
+    let mut j = i;
+    let mut m: u64 = 0;
+    let mut digits = 0u32;
+    let mut frac = 0i32;
+    while j < n && src[j].is_ascii_digit() {
+        if digits < 19 {
+            m = m * 10 + u64::from(src[j] - b'0');
+        }
+        digits += 1;
+        j += 1;
+    }
+    if j < n && src[j] == b'.' {
+        j += 1;
+        while j < n && src[j].is_ascii_digit() {
+            if digits < 19 {
+                m = m * 10 + u64::from(src[j] - b'0');
+            }
+            digits += 1;
+            frac += 1;
+            j += 1;
+        }
+    }
+    let mut exp = 0i32;
+    let mut exp_digits = 0;
+    if j < n && (src[j] == b'e' || src[j] == b'E') {
+        let mut k = j + 1;
+        let negative = k < n && src[k] == b'-';
+        if k < n && (src[k] == b'+' || src[k] == b'-') {
+            k += 1;
+        }
+        if k < n && src[k].is_ascii_digit() {
+            j = k;
+            while j < n && src[j].is_ascii_digit() {
+                if exp_digits < 4 {
+                    exp = exp * 10 + i32::from(src[j] - b'0');
+                }
+                exp_digits += 1;
+                j += 1;
+            }
+            if negative {
+                exp = -exp;
+            }
+        }
+    }
+    // The conditions of `exact_small_number`.
+    if (1..=18).contains(&digits) && m <= 1 << 53 && exp_digits <= 3 {
+        let k = exp - frac;
+        let v = m as f64;
+        match k {
+            0..=22 => return (j, Some(v * EXACT_POW10[k as usize])),
+            -22..=-1 => return (j, Some(v / EXACT_POW10[(-k) as usize])),
+            _ => {}
+        }
+    }
+    (j, number_value(&src[i..j]))
+}
+
 fn find(hay: &[u8], needle: &[u8]) -> Option<usize> {
     hay.windows(needle.len()).position(|w| w == needle)
 }
@@ -662,6 +724,43 @@ mod tests {
             "123456789012345678901",
         ] {
             assert_eq!(number_value(t.as_bytes()), t.parse().ok(), "{t}");
+        }
+    }
+
+    #[test]
+    fn a_number_read_in_one_pass_is_its_end_and_value() {
+        let mut next = super::super::xorshift(0x1234_5678_9abc_def1);
+        let alphabet = b"0123456789..eE+-x,";
+        for round in 0..300_000 {
+            let len = 1 + (next() % 26) as usize;
+            let mut text: Vec<u8> = (0..len)
+                .map(|_| alphabet[(next() % alphabet.len() as u64) as usize])
+                .collect();
+            // Mostly plain numbers, as written in modules.
+            if round % 2 == 0 {
+                let v = (next() % 10_000_000) as f64 / 10f64.powi((next() % 9) as i32);
+                text = format!("{v}").into_bytes();
+                if round % 4 == 0 {
+                    text.extend_from_slice(format!("E{}", next() % 40).as_bytes());
+                }
+                text.push(b',');
+            }
+            let starts = |p: usize| {
+                text[p].is_ascii_digit()
+                    || (text[p] == b'.' && text.get(p + 1).is_some_and(u8::is_ascii_digit))
+            };
+            let Some(i) = (0..text.len()).find(|&p| starts(p)) else {
+                continue;
+            };
+            let end = number_end(&text, i);
+            let (e, v) = number_at(&text, i);
+            assert_eq!(e, end, "{}", String::from_utf8_lossy(&text));
+            assert_eq!(
+                v.map(f64::to_bits),
+                number_value(&text[i..end]).map(f64::to_bits),
+                "{}",
+                String::from_utf8_lossy(&text)
+            );
         }
     }
 

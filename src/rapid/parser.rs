@@ -387,9 +387,35 @@ pub(crate) fn is_block_keyword(ident: &[u8]) -> bool {
     cut_of(ident).is_some()
 }
 
+/// The block keywords of [`cut_of`], lower-case.
+const BLOCK_KEYWORDS: [&[u8]; 27] = [
+    b"then", b"do", b"else", b"endif", b"endwhile", b"endfor", b"endtest", b"endproc",
+    b"endfunc", b"endtrap", b"endmodule", b"endrecord", b"backward", b"undo", b"error",
+    b"default", b"if", b"elseif", b"while", b"for", b"test", b"case", b"record", b"module",
+    b"proc", b"func", b"trap",
+];
+
+/// Per first byte (either case): bit `n` is set when a block keyword of `n` bytes starts with
+/// it. Most identifiers (`MoveL`, `v1000`, `tool0`) are told apart by it at once.
+static KEYWORD_LENGTHS: [u16; 256] = {
+    let mut t = [0u16; 256];
+    let mut k = 0;
+    while k < BLOCK_KEYWORDS.len() {
+        let w = BLOCK_KEYWORDS[k];
+        let c = w[0] as usize;
+        t[c] |= 1 << w.len();
+        t[c - 32] |= 1 << w.len();
+        k += 1;
+    }
+    t
+};
+
 fn cut_of(ident: &[u8]) -> Option<Cut> {
     const LONGEST: usize = 9;
     if ident.len() < 2 || ident.len() > LONGEST {
+        return None;
+    }
+    if KEYWORD_LENGTHS[usize::from(ident[0])] & (1 << ident.len()) == 0 {
         return None;
     }
     let mut buf = [0u8; LONGEST];
