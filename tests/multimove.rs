@@ -693,3 +693,73 @@ fn the_first_bad_module_in_file_order_is_reported_with_any_thread_count() {
         }
     }
 }
+
+/// A task of several modules, compensated side by side (`--jobs 2`, `--jobs 3`), gives the tree,
+/// the report and the exit code of one thread; a failing target in one module stops every
+/// module from being written without `--allow-partial`, whichever thread saw it first.
+#[test]
+fn a_task_of_many_modules_gives_the_same_tree_on_any_number_of_threads() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("task");
+    std::fs::create_dir_all(&dir).unwrap();
+    // One module with most of the targets (its targets spread over the threads), six small
+    // ones (each on one thread), one of which has a target 5 m away.
+    std::fs::write(dir.join("big.mod"), module("Big", "irb140", 300, None)).unwrap();
+    for (k, n) in [7, 31, 12, 40, 3, 25].into_iter().enumerate() {
+        let mut text = module(&format!("Small{k}"), "irb140", n, None);
+        if k == 3 {
+            text = text
+                .replace(
+                    "  PROC main()",
+                    "  CONST robtarget far:=[[5000,0,0],[1,0,0,0],[0,0,0,0],[9E9,9E9,9E9,9E9,9E9,9E9]];\r\n  PROC main()",
+                )
+                .replace("  ENDPROC", "    MoveJ far, v100, fine, tool0;\r\n  ENDPROC");
+        }
+        std::fs::write(dir.join(format!("small{k}.mod")), text).unwrap();
+    }
+    let cal = calibration("irb140", tmp.path());
+    let cal = cal.to_str().unwrap();
+    let run = |jobs: &str, out: &str, partial: bool| {
+        let mut args = vec![
+            "compensate",
+            "task",
+            "--calibration",
+            cal,
+            "--out-dir",
+            out,
+            "--json",
+            "--jobs",
+            jobs,
+        ];
+        if partial {
+            args.push("--allow-partial");
+        }
+        let (code, stdout, err) =
+            common::out(common::rapidfix().current_dir(tmp.path()).args(&args));
+        // The report names its output folder: the same name for every run.
+        (code, stdout.replace(out, "OUT"), err.replace(out, "OUT"))
+    };
+    let one = run("1", "out1", true);
+    assert_eq!(one.0, 0, "{}", one.2);
+    let report: serde_json::Value = serde_json::from_str(&one.1).expect("json");
+    assert_eq!(report["failed"], 1, "the far target fails: {}", one.1);
+    assert_eq!(report["modules"].as_array().map(Vec::len), Some(7));
+    let tree1 = common::tree(&tmp.path().join("out1"));
+    assert_eq!(tree1.len(), 7, "every module changed");
+    for jobs in ["2", "3"] {
+        let out = format!("out{jobs}");
+        assert_eq!(run(jobs, &out, true), one, "--jobs {jobs}");
+        assert_eq!(common::tree(&tmp.path().join(&out)), tree1, "--jobs {jobs}");
+        // Without --allow-partial: the same verdict, and no tree at all.
+        let strict = format!("strict{jobs}");
+        let (code, stdout, err) = run(jobs, &strict, false);
+        assert_eq!(
+            (code, stdout.clone(), err.clone()),
+            run("1", &strict, false),
+            "--jobs {jobs}"
+        );
+        assert_ne!(code, 0, "{err}");
+        assert!(stdout.contains("\"changed\": false") && !stdout.contains("\"changed\": true"));
+        assert!(!tmp.path().join(&strict).exists(), "--jobs {jobs}");
+    }
+}

@@ -70,6 +70,15 @@ for b in irb120_topsy_BACKUP_2024-08-08:irb120: irb1200_samxl_grinding:irb1200-5
         run json compensate $S/backups/$bk --calibration $W/cal/$r.json --out-dir treej --allow-partial --json $fl;
         run one compensate $S/backups/$bk --calibration $W/cal/$r.json --out-dir tree1 --allow-partial --jobs 1 $fl'
   compare "backup $bk $fl"
+  # No tree when targets fail without --allow-partial; a dry run; --in-place on a copy (its
+  # .bak files and rewritten modules compared).
+  both 'run strict compensate $S/backups/$bk --calibration $W/cal/$r.json --out-dir trees --json $fl;
+        run dry compensate $S/backups/$bk --calibration $W/cal/$r.json --dry-run --allow-partial --json $fl;
+        cp -r $S/backups/$bk inplace;
+        run inplace compensate inplace --calibration $W/cal/$r.json --in-place --allow-partial --jobs 2 $fl;
+        cp -r $S/backups/$bk inplaces;
+        run inplaces compensate inplaces --calibration $W/cal/$r.json --in-place $fl'
+  compare "backup $bk $fl: strict, dry run, in place"
 done
 BIG=("$@")
 for m in "${BIG[@]}"; do

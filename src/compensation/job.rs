@@ -23,7 +23,13 @@
 use std::collections::{HashMap, HashSet};
 use std::path::{Path, PathBuf};
 
-use super::program::{ProgramOptions, ProgramReport, Status, Summary, compensate_program};
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use rayon::prelude::*;
+
+use super::program::{
+    ProgramOptions, ProgramReport, Status, Summary, compensate_program, compensate_program_on,
+};
 use super::uncertainty::{Prior, Uncertainty};
 use super::{CompensationOptions, Compensator, ProgramFrame};
 use crate::backup::{self, BackupError, CalibrationSpec, TaskPlacement};
@@ -303,10 +309,29 @@ pub struct TreeModule {
     pub report: ProgramReport,
     /// Its counts and error statistics.
     pub summary: Summary,
-    /// Its rewritten bytes differ from the input.
+    /// Its rewritten bytes differ from the input, and the tree was written.
     pub changed: bool,
     /// Index of its calibration in the request's `specs`.
     pub calibration: usize,
+}
+
+/// One module of a tree as its thread left it.
+struct ModuleDone {
+    /// The printed targets and the module's warnings.
+    report: ProgramReport,
+    summary: Summary,
+    /// What its rewriting did.
+    written: Result<Changed, JobError>,
+}
+
+/// A module's rewritten bytes.
+enum Changed {
+    /// The same as its input, or not rewritten.
+    No,
+    /// Staged in the `--out-dir` tree.
+    Staged,
+    /// For `--in-place`.
+    Bytes(Vec<u8>),
 }
 
 /// What a tree run did.
@@ -459,32 +484,56 @@ pub fn compensate_tree(
             }
         }
         rapid::task::link(&mut modules);
-        // Frames are looked up in the module first, then in the task's modules in order: the
-        // whole task as context finds the same as the others would, and copies nothing.
-        for (k, path) in task.modules.iter().enumerate() {
-            let mut report = pool.install(|| {
-                compensate_program(&modules[k], &modules, &l.comp, Some(&l.uncertainty), &opts)
-            });
+        // The task's modules side by side, each one's targets in turn on its thread — unless
+        // one module holds more than a share of the task's targets (a single large module):
+        // then its targets are spread over the threads as well. Each module is rewritten and
+        // staged on its thread as soon as it is compensated. The results are taken in module
+        // order, so nothing depends on the threads.
+        let threads = pool.current_num_threads();
+        let task_targets: usize = modules[..task.modules.len()]
+            .iter()
+            .map(|m| m.robtargets().len())
+            .sum();
+        // Without --allow-partial, nothing is written once a target failed: the rewriting
+        // stops as soon as one is known to have failed.
+        let gave_up = AtomicBool::new(!req.allow_partial && failed > 0);
+        let canons = task
+            .modules
+            .iter()
+            .map(|path| {
+                std::fs::canonicalize(path)
+                    .map_err(|e| JobError::failed(format!("cannot read {}", path.display()), e))
+            })
+            .collect::<Result<Vec<PathBuf>, JobError>>()?;
+        let one_module = |k: usize, path: &PathBuf| -> ModuleDone {
+            let on_threads = modules[k].robtargets().len() * 2 * threads > task_targets;
+            let mut report = compensate_program_on(
+                &modules[k],
+                &modules,
+                &l.comp,
+                Some(&l.uncertainty),
+                &opts,
+                on_threads,
+            );
             let summary = report.summary();
-            failed += summary.failed;
-            let canon = std::fs::canonicalize(path)
-                .map_err(|e| JobError::failed(format!("cannot read {}", path.display()), e))?;
-            let mut changed = false;
-            if !dry_run && (failed == 0 || req.allow_partial) {
+            if summary.failed > 0 && !req.allow_partial {
+                gave_up.store(true, Ordering::Relaxed);
+            }
+            let mut written = Ok(Changed::No);
+            if !dry_run && !gave_up.load(Ordering::Relaxed) {
                 let name = file_name_of(path);
                 let mark = settings
                     .mark
                     .then_some((l.file_bytes.as_slice(), name.as_str()));
-                let bytes = written_module(&modules[k], &report, mark)?;
-                if bytes != modules[k].source() {
-                    match &staging {
-                        Some(st) => st.put(&canon_root, &canon, &bytes)?,
-                        None => {
-                            in_place.insert(canon.clone(), bytes);
-                        }
-                    }
-                    changed = true;
-                }
+                written = written_module(&modules[k], &report, mark)
+                    .map_err(JobError::from)
+                    .and_then(|bytes| match &staging {
+                        _ if bytes == modules[k].source() => Ok(Changed::No),
+                        Some(st) => st
+                            .put(&canon_root, &canons[k], &bytes)
+                            .map(|_| Changed::Staged),
+                        None => Ok(Changed::Bytes(bytes)),
+                    });
             }
             report.edits = Vec::new();
             report.targets.retain(|t| {
@@ -493,11 +542,39 @@ pub fn compensate_tree(
             // What is kept is a few targets of the module's thousands: give the rest's room
             // back (retain keeps the capacity, and a backup has many modules).
             report.targets.shrink_to_fit();
+            ModuleDone {
+                report,
+                summary,
+                written,
+            }
+        };
+        let done: Vec<ModuleDone> = pool.install(|| {
+            task.modules
+                .par_iter()
+                .enumerate()
+                .map(|(k, path)| one_module(k, path))
+                .collect()
+        });
+        for ((path, canon), d) in task.modules.iter().zip(canons).zip(done) {
+            failed += d.summary.failed;
+            // As if the modules had been done in turn: one is written only while no target of
+            // it or of the modules before it failed (or with --allow-partial); what a module
+            // after a failure did is dropped, errors included.
+            let writes = !dry_run && (failed == 0 || req.allow_partial);
+            let changed = writes
+                && match d.written? {
+                    Changed::No => false,
+                    Changed::Staged => true,
+                    Changed::Bytes(bytes) => {
+                        in_place.insert(canon.clone(), bytes);
+                        true
+                    }
+                };
             modules_run.push(TreeModule {
                 path: path.clone(),
                 canon,
-                report,
-                summary,
+                report: d.report,
+                summary: d.summary,
                 changed,
                 calibration: i,
             });
@@ -512,6 +589,13 @@ pub fn compensate_tree(
         )));
     }
     let written = !dry_run && (failed == 0 || req.allow_partial);
+    if !written {
+        // A module done beside a failing one may have been rewritten or not: either way no
+        // module changes.
+        for m in &mut modules_run {
+            m.changed = false;
+        }
+    }
     if written {
         match (staging, &req.output) {
             (Some(st), TreeOutput::OutDir(out_dir)) => {

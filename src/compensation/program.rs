@@ -583,13 +583,30 @@ fn as_controller_num(v: f64) -> f64 {
 }
 
 /// Compensates every robtarget of `program`. `context` holds further modules (`--with`) whose
-/// tooldata and wobjdata may be used; they are not rewritten.
+/// tooldata and wobjdata may be used; they are not rewritten. The targets are compensated on
+/// the current rayon pool (one thread: in turn); the report is the same on any number of
+/// threads.
 pub fn compensate_program(
     program: &Program,
     context: &[Program],
     comp: &Compensator,
     uncertainty: Option<&Uncertainty>,
     opts: &ProgramOptions,
+) -> ProgramReport {
+    let on_threads = rayon::current_num_threads() > 1;
+    compensate_program_on(program, context, comp, uncertainty, opts, on_threads)
+}
+
+/// [`compensate_program`], its targets on the pool's threads (`on_threads`) or in turn on the
+/// calling thread, whatever the pool's size: a tree compensates small modules side by side,
+/// each in turn. The report is the same either way.
+pub fn compensate_program_on(
+    program: &Program,
+    context: &[Program],
+    comp: &Compensator,
+    uncertainty: Option<&Uncertainty>,
+    opts: &ProgramOptions,
+    on_threads: bool,
 ) -> ProgramReport {
     let frames = Frames::new(
         program,
@@ -617,7 +634,7 @@ pub fn compensate_program(
     let one =
         |target| compensate_target(program, &frames, target, comp, &loaded, uncertainty, opts);
     let targets = program.robtargets();
-    if rayon::current_num_threads() == 1 {
+    if !on_threads {
         // One thread: each target's edits go straight into the module's list, and their
         // vector is freed for the next target (kept until the end, the 100,000 small vectors
         // of a large module were as many fresh pages as the list itself).
