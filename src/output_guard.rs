@@ -119,10 +119,14 @@ impl Kind {
         if bytes.contains(&0) {
             return Kind::Unknown;
         }
+        // A module is recognised as `streamed_kind` recognises it, from the bytes at once.
+        let mut scan = RapidScan::default();
+        scan.feed(bytes);
+        if scan.finish() == Some(Kind::Rapid) {
+            return Kind::Rapid;
+        }
         let text = String::from_utf8_lossy(bytes);
-        if is_rapid(&text) {
-            Kind::Rapid
-        } else if is_measurement_csv(&text) {
+        if is_measurement_csv(&text) {
             Kind::Measurements
         } else {
             Kind::Unknown
@@ -207,7 +211,9 @@ fn streamed_kind(
     Ok(scan.finish())
 }
 
-/// The state of [`streamed_kind`]: the lines seen so far, as [`is_rapid`] reads them.
+/// The state of [`streamed_kind`] (and of [`Kind::of_bytes`] for a module): the lines seen so
+/// far. A module is a line whose code starts with the word `MODULE`, and after it one that
+/// starts with `ENDMODULE` (any case; see [`leading_word`]).
 #[derive(Default)]
 struct RapidScan {
     /// The first byte that is not ASCII white space has been seen (a `{` is JSON: undecided).
@@ -316,20 +322,6 @@ fn json_format(bytes: &[u8]) -> Option<&'static str> {
         crate::report::html::REPORT_FORMAT => Some(crate::report::html::REPORT_FORMAT),
         _ => None,
     }
-}
-
-/// A `MODULE name` line and an `ENDMODULE` (outside `!` comments).
-fn is_rapid(text: &str) -> bool {
-    let mut module = false;
-    for line in text.lines() {
-        let word = line_word(line);
-        if word.eq_ignore_ascii_case("MODULE") {
-            module = true;
-        } else if module && word.eq_ignore_ascii_case("ENDMODULE") {
-            return true;
-        }
-    }
-    false
 }
 
 /// The word a line's code (before any `!` comment) starts with after blanks: ASCII letters,
