@@ -17,6 +17,8 @@
 //! several tool/wobj pairs, invalid confdata; **warnings** — confdata that does not fit
 //! (a failure with `strict`), run-time-modified targets, placeholders, unused targets.
 
+use rayon::prelude::*;
+
 use crate::backup::{self, CalibrationSpec};
 use crate::compensation::job::{JobError, Notice};
 use crate::compensation::program::{
@@ -370,9 +372,10 @@ pub fn check_program(
         &popts,
         &mut payload_warnings,
     );
+    // Targets are independent: checked on the current rayon pool, collected in source order.
     let targets = program
         .robtargets()
-        .iter()
+        .par_iter()
         .map(|target| {
             let mut t = TargetCheck {
                 file: program.file().to_string(),

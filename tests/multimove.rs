@@ -694,16 +694,11 @@ fn the_first_bad_module_in_file_order_is_reported_with_any_thread_count() {
     }
 }
 
-/// A task of several modules, compensated side by side (`--jobs 2`, `--jobs 3`), gives the tree,
-/// the report and the exit code of one thread; a failing target in one module stops every
-/// module from being written without `--allow-partial`, whichever thread saw it first.
-#[test]
-fn a_task_of_many_modules_gives_the_same_tree_on_any_number_of_threads() {
-    let tmp = tempfile::tempdir().unwrap();
-    let dir = tmp.path().join("task");
-    std::fs::create_dir_all(&dir).unwrap();
-    // One module with most of the targets (its targets spread over the threads), six small
-    // ones (each on one thread), one of which has a target 5 m away.
+/// A task folder of an IRB 140: one module with most of the 419 targets (on several threads
+/// its targets are spread over them), six small ones (each on one thread), one of which has a
+/// target 5 m away.
+fn task_of_many_modules(dir: &Path) {
+    std::fs::create_dir_all(dir).unwrap();
     std::fs::write(dir.join("big.mod"), module("Big", "irb140", 300, None)).unwrap();
     for (k, n) in [7, 31, 12, 40, 3, 25].into_iter().enumerate() {
         let mut text = module(&format!("Small{k}"), "irb140", n, None);
@@ -717,6 +712,53 @@ fn a_task_of_many_modules_gives_the_same_tree_on_any_number_of_threads() {
         }
         std::fs::write(dir.join(format!("small{k}.mod")), text).unwrap();
     }
+}
+
+/// The pre-deployment verdict of a task is the same on any number of threads (each module's
+/// targets are checked on the pool), the far target its one failure.
+#[test]
+fn the_check_of_a_task_is_the_same_on_any_number_of_threads() {
+    let tmp = tempfile::tempdir().unwrap();
+    task_of_many_modules(&tmp.path().join("task"));
+    let run = |threads: &str, json: bool| {
+        let mut args = vec!["check", "task", "--robot", "irb140"];
+        if json {
+            args.push("--json");
+        }
+        common::out(
+            common::rapidfix()
+                .current_dir(tmp.path())
+                .env("RAYON_NUM_THREADS", threads)
+                .args(&args),
+        )
+    };
+    let (code, stdout, err) = run("1", true);
+    assert_eq!(code, 3, "one target fails: {err}");
+    let rows: Vec<serde_json::Value> = stdout
+        .lines()
+        .map(|l| serde_json::from_str(l).expect("JSON lines"))
+        .collect();
+    let failed: Vec<&serde_json::Value> = rows
+        .iter()
+        .filter(|r| r["failures"].as_array().is_some_and(|f| !f.is_empty()))
+        .collect();
+    assert_eq!(rows.len(), 419 + 1, "a row per target, and the summary");
+    assert_eq!(failed.len(), 1);
+    assert_eq!(failed[0]["label"], "far");
+    for threads in ["2", "3"] {
+        for json in [false, true] {
+            assert_eq!(run(threads, json), run("1", json), "{threads} threads");
+        }
+    }
+}
+
+/// A task of several modules, compensated side by side (`--jobs 2`, `--jobs 3`), gives the tree,
+/// the report and the exit code of one thread; a failing target in one module stops every
+/// module from being written without `--allow-partial`, whichever thread saw it first.
+#[test]
+fn a_task_of_many_modules_gives_the_same_tree_on_any_number_of_threads() {
+    let tmp = tempfile::tempdir().unwrap();
+    task_of_many_modules(&tmp.path().join("task"));
     let cal = calibration("irb140", tmp.path());
     let cal = cal.to_str().unwrap();
     let run = |jobs: &str, out: &str, partial: bool| {
