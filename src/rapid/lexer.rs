@@ -398,6 +398,7 @@ pub(crate) fn number_end(src: &[u8], mut i: usize) -> usize {
 /// The end of the number starting at `i` and its value: `(number_end(src, i),
 /// number_value(&src[i..end]))` in one pass over its digits (the value is then the exact
 /// fast path of [`number_value`] when it applies, else [`number_value`] itself).
+#[inline]
 pub(crate) fn number_at(src: &[u8], i: usize) -> (usize, Option<f64>) {
     let n = src.len();
     let mut j = i;

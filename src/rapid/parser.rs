@@ -389,10 +389,33 @@ pub(crate) fn is_block_keyword(ident: &[u8]) -> bool {
 
 /// The block keywords of [`cut_of`], lower-case.
 const BLOCK_KEYWORDS: [&[u8]; 27] = [
-    b"then", b"do", b"else", b"endif", b"endwhile", b"endfor", b"endtest", b"endproc",
-    b"endfunc", b"endtrap", b"endmodule", b"endrecord", b"backward", b"undo", b"error",
-    b"default", b"if", b"elseif", b"while", b"for", b"test", b"case", b"record", b"module",
-    b"proc", b"func", b"trap",
+    b"then",
+    b"do",
+    b"else",
+    b"endif",
+    b"endwhile",
+    b"endfor",
+    b"endtest",
+    b"endproc",
+    b"endfunc",
+    b"endtrap",
+    b"endmodule",
+    b"endrecord",
+    b"backward",
+    b"undo",
+    b"error",
+    b"default",
+    b"if",
+    b"elseif",
+    b"while",
+    b"for",
+    b"test",
+    b"case",
+    b"record",
+    b"module",
+    b"proc",
+    b"func",
+    b"trap",
 ];
 
 /// Per first byte (either case): bit `n` is set when a block keyword of `n` bytes starts with

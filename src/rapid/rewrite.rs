@@ -210,6 +210,29 @@ pub fn format_fixed(v: f64, decimals: usize) -> String {
     s
 }
 
+/// `00`, `01`, …, `99`: two decimal digits per table look-up.
+const DIGIT_PAIRS: [u8; 200] = {
+    let mut t = [0u8; 200];
+    let mut k = 0;
+    while k < 100 {
+        t[2 * k] = b'0' + (k / 10) as u8;
+        t[2 * k + 1] = b'0' + (k % 10) as u8;
+        k += 1;
+    }
+    t
+};
+
+/// Number of decimal digits of `n` (1 for 0).
+fn decimal_digits(n: u64) -> usize {
+    let mut digits = 1;
+    let mut bound = 10u64;
+    while digits < 20 && n >= bound {
+        digits += 1;
+        bound = bound.saturating_mul(10);
+    }
+    digits
+}
+
 /// Powers of ten up to the most decimals [`fixed_by_integers`] writes.
 const POW10: [u64; 10] = [
     1,
@@ -269,36 +292,41 @@ fn fixed_by_integers(v: f64, decimals: usize) -> Option<(EditText, f64)> {
         buf[0] = b'-';
         len = 1;
     }
-    let mut int_digits = [0u8; 20];
-    let mut n_int = 0;
+    // The integer digits, two at a time from the right, into their place.
+    let n_int = decimal_digits(int_part);
     let mut rest = int_part;
-    loop {
-        int_digits[n_int] = b'0' + (rest % 10) as u8;
-        n_int += 1;
-        rest /= 10;
-        if rest == 0 {
-            break;
-        }
+    let mut p = len + n_int;
+    while rest >= 100 {
+        p -= 2;
+        let d = 2 * (rest % 100) as usize;
+        buf[p..p + 2].copy_from_slice(&DIGIT_PAIRS[d..d + 2]);
+        rest /= 100;
     }
-    for &d in int_digits[..n_int].iter().rev() {
-        buf[len] = d;
-        len += 1;
+    if rest >= 10 {
+        let d = 2 * rest as usize;
+        buf[len..len + 2].copy_from_slice(&DIGIT_PAIRS[d..d + 2]);
+    } else {
+        buf[len] = b'0' + rest as u8;
     }
+    len += n_int;
     if frac_part != 0 {
-        let mut digits = [b'0'; 9];
-        let mut rest = frac_part;
-        for d in digits[..decimals].iter_mut().rev() {
-            *d = b'0' + (rest % 10) as u8;
+        // The decimals without their trailing zeros, zero-padded on the left to `used`.
+        let (mut rest, mut used) = (frac_part, decimals);
+        while rest % 10 == 0 {
             rest /= 10;
+            used -= 1;
         }
-        let used = decimals
-            - digits[..decimals]
-                .iter()
-                .rev()
-                .take_while(|&&d| d == b'0')
-                .count();
         buf[len] = b'.';
-        buf[len + 1..len + 1 + used].copy_from_slice(&digits[..used]);
+        let mut p = len + 1 + used;
+        for _ in 0..used / 2 {
+            p -= 2;
+            let d = 2 * (rest % 100) as usize;
+            buf[p..p + 2].copy_from_slice(&DIGIT_PAIRS[d..d + 2]);
+            rest /= 100;
+        }
+        if used % 2 == 1 {
+            buf[p - 1] = b'0' + (rest % 10) as u8;
+        }
         len += 1 + used;
     }
     // ASCII digits, sign and point only.
