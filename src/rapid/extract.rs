@@ -45,7 +45,8 @@ fn build_within(file: &str, src: Vec<u8>, limit: usize) -> (Program, Vec<RapidEr
     (program, errors)
 }
 
-/// [`build_within`]; `fast`: plain robtarget declarations are read from their bytes
+/// [`build_within`]; `fast`: names are resolved through [`Builder::name_cache`] in a large
+/// module, and plain robtarget declarations are read from their bytes
 /// ([`Builder::compact_declaration`]), else every statement from its tokens (the tests compare
 /// the two); so are plain statements kept for later ([`Builder::plain_statement`]). Also
 /// returns how many statements were read from their bytes.
@@ -78,7 +79,10 @@ fn build_with(
     let mut problems: Vec<Problem> = Vec::new();
     // The builder borrows names from `src`: it is done before `src` moves.
     let (found, compact) = {
-        let mut b = Builder::default();
+        let mut b = Builder {
+            name_cache_on: fast,
+            ..Builder::default()
+        };
         // At most this many robtarget literals: reserving avoids regrowing
         // (and copying) the large `RobTarget`s.
         b.found.robtargets.reserve(brackets / 5);
@@ -352,6 +356,8 @@ struct Builder<'a> {
     /// name table (a cache miss per name in a module of 100,000 targets). Only used once every
     /// declaration is known ([`Builder::read_deferred`]), so an answer never goes stale.
     name_cache: Vec<Option<CachedName<'a>>>,
+    /// Whether [`Builder::resolve_cached`] may use [`Builder::name_cache`] (the tests compare).
+    name_cache_on: bool,
     /// Statements read from their bytes ([`Builder::compact_declaration`],
     /// [`Builder::plain_statement`]).
     from_bytes: usize,
@@ -360,16 +366,26 @@ struct Builder<'a> {
 /// A name resolved from a routine (the address of its shared name, null at module level).
 type CachedName<'a> = (&'a [u8], *const u8, Option<usize>);
 
+/// Declarations from which [`Builder::resolve_cached`] uses [`Builder::name_cache`].
+const NAME_CACHE_FROM: usize = 4096;
+
 /// Slots of [`Builder::name_cache`] (a power of two).
 const NAME_CACHE: usize = 256;
 
-/// The slot of a name in [`Builder::name_cache`]: its last eight bytes with ASCII case folded
-/// (`| 0x20`, so names equal but for case share a slot) and its length, multiplied.
+/// The slot of a name in [`Builder::name_cache`]: its last eight bytes (in some order) with
+/// ASCII case folded (`| 0x20`, so names equal but for case share a slot) and its length,
+/// multiplied.
+#[inline]
 fn name_slot(name: &[u8]) -> usize {
-    let n = name.len().min(8);
-    let mut w = [0u8; 8];
-    w[..n].copy_from_slice(&name[name.len() - n..]);
-    let x = (u64::from_le_bytes(w) | 0x2020_2020_2020_2020) ^ (name.len() as u64);
+    let last8 = match name.len().checked_sub(8) {
+        Some(at) => {
+            let mut w = [0u8; 8];
+            w.copy_from_slice(&name[at..]);
+            u64::from_le_bytes(w)
+        }
+        None => name.iter().fold(0u64, |x, &b| (x << 8) | u64::from(b)),
+    };
+    let x = (last8 | 0x2020_2020_2020_2020) ^ (name.len() as u64);
     (x.wrapping_mul(0x9e37_79b9_7f4a_7c15) >> (64 - NAME_CACHE.trailing_zeros())) as usize
 }
 
@@ -1675,13 +1691,18 @@ impl<'a> Builder<'a> {
     }
 
     /// [`Builder::resolve`] answered from [`Builder::name_cache`] when the same name was
-    /// resolved from the same routine before (the same answer: every declaration is known).
+    /// resolved from the same routine before (the same answer: every declaration is known),
+    /// in a module of at least [`NAME_CACHE_FROM`] declarations.
     fn resolve_cached(
         &mut self,
         s: &Stream<'a>,
         name_at: usize,
         routine: &Option<std::rc::Rc<str>>,
     ) -> Option<usize> {
+        // A small name table lives in the processor's caches: the cache would only add work.
+        if !self.name_cache_on || self.found.decls.len() < NAME_CACHE_FROM {
+            return self.resolve(s, name_at, routine);
+        }
         let name = s.text(name_at);
         let r = routine
             .as_ref()
@@ -2678,6 +2699,27 @@ mod tests {
                 .collect();
             cases.push(text.replace("RT", rt));
         }
+        // A module large enough for the name cache: routines with local targets of the names
+        // of global ones, names in other cases, undeclared names, the same name again.
+        let mut big = String::from("MODULE big\r\n");
+        for k in 0..5000 {
+            big += &format!("CONST robtarget p{k} := RT;\r\n");
+        }
+        for r in ["a", "b", "c"] {
+            big += &format!("PROC {r}()\r\n");
+            if r != "c" {
+                big += "VAR robtarget p7 := RT;\r\nVAR robtarget P12 := RT;\r\n";
+            }
+            for k in (0..5000).step_by(7) {
+                big += &format!(
+                    "MoveL p{k}, v1000, z10, tool{r}\\WObj:=w;\r\nMoveJ P{}, v100, fine, tool0;\r\nMoveL q{k}, v10, z1, t;\r\n",
+                    k % 17
+                );
+            }
+            big += "ENDPROC\r\n";
+        }
+        big += "ENDMODULE\r\n";
+        cases.push(big.replace("RT", rt));
         let mut read = 0;
         for (k, src) in cases.iter().enumerate() {
             let (fast, tokens, n) = both_ways(&format!("case{k}.mod"), src.as_bytes());
