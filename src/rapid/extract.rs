@@ -86,6 +86,10 @@ fn build_with(
         // At most this many robtarget literals: reserving avoids regrowing
         // (and copying) the large `RobTarget`s.
         b.found.robtargets.reserve(brackets / 5);
+        // A module of declared targets has one declaration per target: room for as many
+        // declarations, so that they are not copied as the vector doubles (a large block's
+        // untouched pages take no memory, and what is not used is given back at the end).
+        b.found.decls.reserve(brackets / 5);
         // One statement at a time (or a few: what lies between two top-level
         // `;`): no token stream of the whole file is kept. Declarations are
         // read at once; the other statements (moves, assignments) are kept as
@@ -197,7 +201,7 @@ fn program(
         tokens: OnceLock::new(),
         lines,
         modules: found.modules,
-        declarations: found.decls.into_vec(),
+        declarations: found.decls,
         robtargets: found.robtargets,
         jointtargets: found.jointtargets,
         tools: found.tools,
@@ -211,91 +215,13 @@ fn program(
     }
 }
 
-/// Elements in each chunk of a [`Chunked`] after the first.
-const CHUNK: usize = 4096;
-
-/// A vector grown in chunks of [`CHUNK`] elements: what it holds is never copied to regrow
-/// (a `Vec` grown by doubling copies it up to twice and holds up to twice its room at the
-/// last doubling), and [`Chunked::into_vec`] makes it one vector of exactly its length. The
-/// first chunk grows as a `Vec` does, to [`CHUNK`], so a small file pays for no more than it
-/// holds.
-struct Chunked<T> {
-    chunks: Vec<Vec<T>>,
-    len: usize,
-}
-
-impl<T> Default for Chunked<T> {
-    fn default() -> Self {
-        Chunked {
-            chunks: Vec::new(),
-            len: 0,
-        }
-    }
-}
-
-impl<T> Chunked<T> {
-    fn len(&self) -> usize {
-        self.len
-    }
-
-    fn push(&mut self, value: T) {
-        match self.chunks.last_mut() {
-            Some(last) if last.len() < CHUNK => last.push(value),
-            _ => {
-                let mut chunk = if self.chunks.is_empty() {
-                    Vec::new()
-                } else {
-                    Vec::with_capacity(CHUNK)
-                };
-                chunk.push(value);
-                self.chunks.push(chunk);
-            }
-        }
-        self.len += 1;
-    }
-
-    fn iter(&self) -> impl Iterator<Item = &T> + '_ {
-        self.chunks.iter().flatten()
-    }
-
-    /// One vector of the elements in order, of capacity their number (the first chunk
-    /// itself, shrunk, when there is one).
-    fn into_vec(mut self) -> Vec<T> {
-        if self.chunks.len() <= 1 {
-            let mut v = self.chunks.pop().unwrap_or_default();
-            v.shrink_to_fit();
-            return v;
-        }
-        let mut v = Vec::with_capacity(self.len);
-        for chunk in self.chunks {
-            v.extend(chunk);
-        }
-        v
-    }
-}
-
-impl<T> std::ops::Index<usize> for Chunked<T> {
-    type Output = T;
-
-    fn index(&self, i: usize) -> &T {
-        &self.chunks[i / CHUNK][i % CHUNK]
-    }
-}
-
-impl<T> std::ops::IndexMut<usize> for Chunked<T> {
-    fn index_mut(&mut self, i: usize) -> &mut T {
-        &mut self.chunks[i / CHUNK][i % CHUNK]
-    }
-}
-
 /// What the builder extracts: the data model of the [`Program`].
 #[derive(Default)]
 struct Found {
     /// An `ENDMODULE` keyword is among the significant tokens.
     has_endmodule: bool,
     modules: Vec<ModuleHeader>,
-    /// Chunked while parsing: a module of declared targets holds one per target.
-    decls: Chunked<Declaration>,
+    decls: Vec<Declaration>,
     robtargets: Vec<RobTarget>,
     jointtargets: Vec<JointTarget>,
     tools: Vec<ToolData>,
@@ -311,6 +237,7 @@ impl Found {
     /// the model lives as long as the program, often beside the other modules of a task.
     fn shrink(&mut self) {
         self.modules.shrink_to_fit();
+        self.decls.shrink_to_fit();
         self.robtargets.shrink_to_fit();
         self.jointtargets.shrink_to_fit();
         self.tools.shrink_to_fit();
@@ -333,7 +260,7 @@ struct Builder<'a> {
     /// Names of the statement being read, resolved once.
     statement_names: StatementNames,
     /// Per declaration: its literals and the references to it.
-    lits: Chunked<Literals>,
+    lits: Vec<Literals>,
     /// (declaration, element index) → its [`DataLink`] in `found.links`, for arrays
     /// initialised from names: a move to `Arr{3}` reaches the third name only.
     element_links: HashMap<(usize, Vec<usize>), usize>,
@@ -343,7 +270,7 @@ struct Builder<'a> {
     /// shared allocation per distinct text.
     texts: HashMap<&'a [u8], Arc<str>, BuildHasherDefault<NameHasher>>,
     /// The statements that are not declarations, read once all declarations are known.
-    deferred: Chunked<Deferred>,
+    deferred: Vec<Deferred>,
     /// Routines of the deferred statements.
     routines: Vec<std::rc::Rc<str>>,
     /// Reused storage for the arguments of an instruction.
@@ -1293,7 +1220,7 @@ impl<'a> Builder<'a> {
         let deferred = std::mem::take(&mut self.deferred);
         let routines = std::mem::take(&mut self.routines);
         let mut s = Stream::empty(src);
-        for d in deferred.iter() {
+        for d in &deferred {
             s.clear();
             let end = d.end as usize;
             let mut lexer = Lexer::at(src, d.start as usize);
@@ -1334,7 +1261,7 @@ impl<'a> Builder<'a> {
             };
             self.statement(&s, &st, d.after_dot, lines);
         }
-        for l in self.lits.iter() {
+        for l in &self.lits {
             let (range, refs) = (l.start as usize..l.end as usize, l.refs as usize);
             match l.list {
                 List::Rob => {
