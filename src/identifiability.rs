@@ -25,6 +25,11 @@ use crate::kinematics::{Model, Pose};
 use nalgebra::{DMatrix, Vector3};
 use serde::Serialize;
 
+/// Poses per parallel task of the analysis's Jacobian rows.
+const ANALYSIS_CHUNK: usize = 256;
+/// Poses whose rows are computed while the previous batch is reduced.
+const ANALYSIS_BATCH: usize = 2048;
+
 /// Settings of the removal loop.
 #[derive(Debug, Clone, Copy)]
 pub struct AnalysisOptions {
@@ -290,25 +295,68 @@ pub fn analyse_pose_keeping(
     // R of the unscaled Jacobian: R(J·S) = R(J)·S, so the scales can be applied afterwards.
     let mut reducer = crate::identification::RowReducer::new(nc);
     let mut max_norm = vec![0.0f64; nc];
-    let mut ev = problem.evaluator(params);
-    let mut row = Vec::new();
-    let mut line = vec![0.0; nc];
-    let mut sq = vec![0.0; nc];
-    for i in 0..m {
-        ev.row_jacobian_exact(i, orient, &mut row);
-        sq.fill(0.0);
-        for r in 0..rpp {
-            let w = if r < 3 { 1.0 } else { rot_weight };
-            for (c, &p) in candidates.iter().enumerate() {
-                let v = row[r * nt + p] * w;
-                line[c] = v;
-                sq[c] += v * v;
+    // The rows of a batch of poses are computed in parallel (each pose's numbers do not depend
+    // on the others) while the previous batch is reduced, in pose order, on this thread: the
+    // same rows into the same QR as one pose after the other.
+    let rows_of = |poses: std::ops::Range<usize>| -> Vec<(Vec<f64>, Vec<f64>)> {
+        use rayon::prelude::*;
+        let (lo, hi) = (poses.start, poses.end);
+        (lo..hi)
+            .step_by(ANALYSIS_CHUNK)
+            .collect::<Vec<_>>()
+            .into_par_iter()
+            .map(|s| {
+                let mut ev = problem.evaluator(params);
+                let mut row = Vec::new();
+                let e = (s + ANALYSIS_CHUNK).min(hi);
+                let mut lines = Vec::with_capacity((e - s) * rpp * nc);
+                let mut norms = Vec::with_capacity((e - s) * nc);
+                let mut sq = vec![0.0; nc];
+                for i in s..e {
+                    ev.row_jacobian_exact(i, orient, &mut row);
+                    sq.fill(0.0);
+                    for r in 0..rpp {
+                        let w = if r < 3 { 1.0 } else { rot_weight };
+                        for (c, &p) in candidates.iter().enumerate() {
+                            let v = row[r * nt + p] * w;
+                            lines.push(v);
+                            sq[c] += v * v;
+                        }
+                    }
+                    norms.extend(sq.iter().map(|v| v.sqrt()));
+                }
+                (lines, norms)
+            })
+            .collect()
+    };
+    let reduce = |reducer: &mut crate::identification::RowReducer,
+                  max_norm: &mut [f64],
+                  batch: Vec<(Vec<f64>, Vec<f64>)>| {
+        for (lines, norms) in batch {
+            for line in lines.chunks_exact(nc) {
+                reducer.push(line, 0.0);
             }
-            reducer.push(&line, 0.0);
+            for pose in norms.chunks_exact(nc) {
+                for (mx, v) in max_norm.iter_mut().zip(pose) {
+                    *mx = mx.max(*v);
+                }
+            }
         }
-        for c in 0..nc {
-            max_norm[c] = max_norm[c].max(sq[c].sqrt());
-        }
+    };
+    let mut pending = None;
+    let mut next = 0;
+    while next < m || pending.is_some() {
+        let poses = next..(next + ANALYSIS_BATCH).min(m);
+        next = poses.end;
+        let (_, rows) = rayon::join(
+            || {
+                if let Some(batch) = pending.take() {
+                    reduce(&mut reducer, &mut max_norm, batch);
+                }
+            },
+            || (!poses.is_empty()).then(|| rows_of(poses)),
+        );
+        pending = rows;
     }
     let mut j = reducer.finish().0;
     let largest = max_norm.iter().cloned().fold(0.0, f64::max);

@@ -1741,23 +1741,33 @@ impl RowReducer {
             return;
         }
         let n = self.n;
-        let mut a = DMatrix::zeros(n + k, n);
-        a.view_mut((0, 0), (n, n)).copy_from(&self.r);
+        let nr = n + k;
+        // [R; block] column-major, as nalgebra's `DMatrix` holds it.
+        let mut a = vec![0.0; nr * n];
+        for (c, col) in a.chunks_exact_mut(nr).enumerate() {
+            col[..n].copy_from_slice(self.r.column(c).as_slice());
+        }
         for (i, row) in self.buf.chunks_exact(n).enumerate() {
             for (c, v) in row.iter().enumerate() {
-                a[(n + i, c)] = *v;
+                a[c * nr + n + i] = *v;
             }
         }
-        let mut rhs = DVector::zeros(n + k);
-        rhs.rows_mut(0, n).copy_from(&self.c);
-        for (i, v) in self.rhs.iter().enumerate() {
-            rhs[n + i] = *v;
+        let mut rhs = Vec::with_capacity(nr);
+        rhs.extend_from_slice(self.c.as_slice());
+        rhs.extend_from_slice(&self.rhs);
+        let diag = exact_qr::qr_in_place(&mut a, nr, n);
+        exact_qr::q_tr_mul(&a, nr, &diag, &mut rhs);
+        for c in 0..n {
+            for r in 0..n {
+                self.r[(r, c)] = match r.cmp(&c) {
+                    std::cmp::Ordering::Less => a[c * nr + r],
+                    std::cmp::Ordering::Equal => diag[c].abs(),
+                    std::cmp::Ordering::Greater => 0.0,
+                };
+            }
         }
-        let qr = a.qr();
-        qr.q_tr_mul(&mut rhs);
-        self.r = qr.r();
-        self.c = rhs.rows(0, n).into_owned();
-        self.rest += rhs.rows(n, k).norm_squared();
+        self.c.as_mut_slice().copy_from_slice(&rhs[..n]);
+        self.rest += exact_qr::dot(&rhs[n..], &rhs[n..]);
         self.buf.clear();
         self.rhs.clear();
     }
@@ -1767,6 +1777,118 @@ impl RowReducer {
     pub fn finish(mut self) -> (DMatrix<f64>, DVector<f64>, f64) {
         self.flush();
         (self.r, self.c, self.rest)
+    }
+}
+
+/// nalgebra's Householder QR (`DMatrix::qr`, `QR::q_tr_mul`, `QR::r`) on a column-major
+/// slice, operation for operation: the same products and sums in the same order, so the same
+/// bits (a test compares them). It saves nalgebra's generic views and strided loops; the
+/// identifiability analysis needs these bits (see [`RowReducer`]).
+mod exact_qr {
+    /// nalgebra's `dotx` on two vectors: eight partial sums over the leading multiples of 8,
+    /// added pairwise (0+4, 1+5, 2+6, 3+7) into a sum from zero, then the tail one by one.
+    #[inline(always)]
+    pub(super) fn dot(a: &[f64], b: &[f64]) -> f64 {
+        let n = a.len();
+        let b = &b[..n];
+        let mut acc = [0.0f64; 8];
+        let (ca, cb) = (a.chunks_exact(8), b.chunks_exact(8));
+        let (ra, rb) = (ca.remainder(), cb.remainder());
+        for (x, y) in ca.zip(cb) {
+            for j in 0..8 {
+                acc[j] += x[j] * y[j];
+            }
+        }
+        let mut res = 0.0;
+        res += acc[0] + acc[4];
+        res += acc[1] + acc[5];
+        res += acc[2] + acc[6];
+        res += acc[3] + acc[7];
+        for (x, y) in ra.iter().zip(rb) {
+            res += x * y;
+        }
+        res
+    }
+
+    /// `Reflection::reflect_with_sign` on one column: `y ← factor·axis + sign·y` with
+    /// `factor = −2·sign·(axis·y)`.
+    #[inline(always)]
+    fn reflect(axis: &[f64], y: &mut [f64], sign: f64) {
+        let m_two = sign * -2.0;
+        let factor = (dot(axis, y) - 0.0) * m_two;
+        for (v, &x) in y.iter_mut().zip(axis) {
+            *v = factor * x + sign * *v;
+        }
+    }
+
+    /// `householder::reflection_axis_mut`: the axis in place; the signed norm and whether a
+    /// reflection is needed.
+    #[inline(always)]
+    fn reflection_axis(axis: &mut [f64]) -> (f64, bool) {
+        let sq = 0.0 + dot(axis, axis);
+        let norm = sq.sqrt();
+        let x0 = axis[0];
+        let (modulus, sign) = if x0 >= 0.0 { (x0, 1.0) } else { (-x0, -1.0) };
+        let signed_norm = sign * norm;
+        let factor = (sq + modulus * norm) * 2.0;
+        axis[0] += signed_norm;
+        if factor != 0.0 {
+            let s = factor.sqrt();
+            for v in axis.iter_mut() {
+                *v /= s;
+            }
+            let n2 = (0.0 + dot(axis, axis)).sqrt();
+            for v in axis.iter_mut() {
+                *v /= n2;
+            }
+            (-signed_norm, true)
+        } else {
+            (signed_norm, false)
+        }
+    }
+
+    /// `QR::new` of the `nr × nc` column-major `a` (nr ≥ nc): the axes below the diagonal,
+    /// `R` above it; returns the diagonal (signed, as nalgebra's `diag`).
+    pub(super) fn qr_in_place(a: &mut [f64], nr: usize, nc: usize) -> Vec<f64> {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU has AVX2 (checked just above); the function only lets the
+            // compiler use 4-wide lanes for the same per-element operations (Rust never
+            // fuses a multiply and an add), so the bits are those of the plain version.
+            return unsafe { qr_in_place_avx2(a, nr, nc) };
+        }
+        qr_in_place_plain(a, nr, nc)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn qr_in_place_avx2(a: &mut [f64], nr: usize, nc: usize) -> Vec<f64> {
+        qr_in_place_plain(a, nr, nc)
+    }
+
+    #[inline(always)]
+    fn qr_in_place_plain(a: &mut [f64], nr: usize, nc: usize) -> Vec<f64> {
+        let mut diag = vec![0.0; nc];
+        for i in 0..nc {
+            let (left, right) = a.split_at_mut((i + 1) * nr);
+            let axis = &mut left[i * nr + i..];
+            let (norm, reflect_rest) = reflection_axis(axis);
+            diag[i] = norm;
+            if reflect_rest {
+                let sign = norm.signum();
+                for col in right.chunks_exact_mut(nr).take(nc - i - 1) {
+                    reflect(axis, &mut col[i..], sign);
+                }
+            }
+        }
+        diag
+    }
+
+    /// `QR::q_tr_mul` on one vector: `rhs ← Qᵀ rhs`.
+    pub(super) fn q_tr_mul(a: &[f64], nr: usize, diag: &[f64], rhs: &mut [f64]) {
+        for (i, d) in diag.iter().enumerate() {
+            reflect(&a[i * nr + i..(i + 1) * nr], &mut rhs[i..], d.signum());
+        }
     }
 }
 
@@ -1894,6 +2016,79 @@ mod tests {
             joints: &c.joints,
             measured: &c.measured,
             sigma: None,
+        }
+    }
+
+    /// nalgebra's QR of `[R; block]`, as `RowReducer` did it before `exact_qr`.
+    fn nalgebra_reduce(n: usize, rows: &[(Vec<f64>, f64)]) -> (DMatrix<f64>, DVector<f64>, f64) {
+        let (mut r, mut c, mut rest) = (DMatrix::zeros(n, n), DVector::zeros(n), 0.0);
+        for blk in rows.chunks(REDUCER_BLOCK) {
+            let k = blk.len();
+            let mut a = DMatrix::zeros(n + k, n);
+            a.view_mut((0, 0), (n, n)).copy_from(&r);
+            let mut rhs = DVector::zeros(n + k);
+            rhs.rows_mut(0, n).copy_from(&c);
+            for (i, (row, b)) in blk.iter().enumerate() {
+                for (j, v) in row.iter().enumerate() {
+                    a[(n + i, j)] = *v;
+                }
+                rhs[n + i] = *b;
+            }
+            let qr = a.qr();
+            qr.q_tr_mul(&mut rhs);
+            r = qr.r();
+            c = rhs.rows(0, n).into_owned();
+            rest += rhs.rows(n, k).norm_squared();
+        }
+        (r, c, rest)
+    }
+
+    #[test]
+    fn row_reducer_gives_nalgebras_qr_bit_for_bit() {
+        // The identifiability analysis's removal order among exactly redundant parameters is
+        // decided by rounding: its reducer must give nalgebra's bits. Rows of the IRB 140's
+        // Jacobian (theta6's column zero, exact redundancies, a last partial block) with
+        // right-hand sides, and random rows with a negative leading entry and a zero column.
+        let m = crate::robots::irb140();
+        let c = crate::simulation::table35_campaign(&m, 700, 5);
+        let n = m.n_params();
+        let mut jac = Vec::new();
+        let mut rows = Vec::new();
+        for (i, q) in c.joints.iter().enumerate() {
+            m.jacobian(&m.nominal, q, false, &mut jac);
+            for k in 0..3 {
+                rows.push((jac[k * n..(k + 1) * n].to_vec(), c.measured[i][k] * 1e-3));
+            }
+        }
+        let mut state = 0x2545F4914F6CDD1Du64;
+        let mut next = || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            (state >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+        };
+        let random: Vec<(Vec<f64>, f64)> = (0..1500)
+            .map(|_| {
+                let mut row: Vec<f64> = (0..7).map(|_| next()).collect();
+                row[0] = -row[0].abs() - 0.1;
+                row[4] = 0.0;
+                (row, next())
+            })
+            .collect();
+        for (n, rows) in [(n, &rows), (7, &random)] {
+            let mut red = RowReducer::new(n);
+            for (row, b) in rows.iter() {
+                red.push(row, *b);
+            }
+            let (r, c, rest) = red.finish();
+            let (r0, c0, rest0) = nalgebra_reduce(n, rows);
+            let bits = |m: &[f64]| m.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(r.as_slice()), bits(r0.as_slice()));
+            assert_eq!(bits(c.as_slice()), bits(c0.as_slice()));
+            assert_eq!(rest.to_bits(), rest0.to_bits());
+            // And a real reduction: RᵀR is AᵀA.
+            let g: f64 = rows.iter().map(|(a, _)| a[0] * a[0]).sum();
+            assert!((r.column(0).norm_squared() - g).abs() <= 1e-9 * g);
         }
     }
 
