@@ -378,18 +378,26 @@ impl PoseProblem<'_> {
         params: &[f64],
         qsc: Option<&[JointSinCos]>,
     ) -> (Vec<Vector3<f64>>, Option<Vec<Vector3<f64>>>) {
+        use rayon::prelude::*;
         let m = self.joints.len();
-        let mut pos = Vec::with_capacity(m);
-        let mut rot = self.orientation.map(|_| Vec::with_capacity(m));
         let ev = self.evaluator_with(params, qsc);
-        for i in 0..m {
-            let pose = ev.pose(i);
-            pos.push(self.measured[i] - pose.t);
-            if let (Some(o), Some(r)) = (&self.orientation, rot.as_mut()) {
-                r.push(rotation_error(&o.measured[i], &pose.r));
-            }
-        }
-        (pos, rot)
+        // Row by row in parallel (each row's numbers are its own).
+        let both: Vec<(Vector3<f64>, Vector3<f64>)> = (0..m)
+            .into_par_iter()
+            .with_min_len(256)
+            .map(|i| {
+                let pose = ev.pose(i);
+                let e = match &self.orientation {
+                    Some(o) => rotation_error(&o.measured[i], &pose.r),
+                    None => Vector3::zeros(),
+                };
+                (self.measured[i] - pose.t, e)
+            })
+            .collect();
+        let rot = self
+            .orientation
+            .map(|_| both.iter().map(|(_, e)| *e).collect());
+        (both.into_iter().map(|(p, _)| p).collect(), rot)
     }
 
     fn weight(&self, i: usize) -> Vector3<f64> {

@@ -615,212 +615,267 @@ pub fn parse_with(
         sigma_floored: SigmaFloored::default(),
     };
     let col_name = |c: usize| names[c].clone().unwrap_or_else(|| raw_names[c].clone());
-    let mut points: Vec<Option<Vector3<f64>>> = Vec::new();
-    let mut sigmas = Vec::new();
-    let mut rots: Vec<Option<Matrix3<f64>>> = Vec::new();
-    let mut srots = Vec::new();
     let width_of = if opts.no_header {
         "the first row"
     } else {
         "the header"
     };
-    for &(line, row) in data_rows {
-        let cells: Vec<&str> = split_row(row, opts.delimiter);
-        if cells.len() != names.len() {
-            return Err(err(
-                line,
-                None,
-                format!(
-                    "row has {} fields, {width_of} has {}{}",
-                    cells.len(),
-                    names.len(),
-                    if opts.delimiter == Delimiter::Comma && opts.decimal_comma {
-                        ""
-                    } else if opts.delimiter == Delimiter::Comma && row.contains(';') {
-                        " (the file looks ';'-separated: give --delimiter ';')"
-                    } else {
-                        ""
-                    }
-                ),
-            ));
-        }
-        let num = |c: usize| -> Result<f64, MeasurementError> {
-            let s = cells[c].trim_matches('"');
-            if s.is_empty() {
-                return Err(err(line, Some(&col_name(c)), "missing value".into()));
-            }
-            let owned;
-            let t = if opts.decimal_comma {
-                owned = s.replace(',', ".");
-                owned.as_str()
-            } else {
-                s
-            };
-            let v: f64 = t.parse().map_err(|_| {
-                let hint = if !opts.decimal_comma && s.contains(',') {
-                    " (a decimal comma? give --decimal-comma)"
-                } else if opts.decimal_comma {
-                    ""
-                } else {
-                    " (use '.' as the decimal mark, or give --decimal-comma)"
-                };
-                err(
-                    line,
-                    Some(&col_name(c)),
-                    format!("'{s}' is not a number{hint}"),
-                )
-            })?;
-            if !v.is_finite() {
+    // The rows a chunk at a time, the chunks in parallel; each chunk stops at its first bad
+    // row, and the chunks are taken in order, so the error is the first bad row of the file,
+    // as one row after the other.
+    let parse_rows = |chunk: &[(usize, &str)]| -> Result<RowsRead, MeasurementError> {
+        let mut r = RowsRead {
+            ids: idcol.map(|_| Vec::new()),
+            point_names: pointcol.map(|_| Vec::new()),
+            ..RowsRead::default()
+        };
+        let RowsRead {
+            joints_rad,
+            lines,
+            sigma_floored,
+            ids,
+            point_names,
+            points,
+            sigmas,
+            rots,
+            srots,
+        } = &mut r;
+        let m = RowsView {
+            joints_rad,
+            lines,
+            sigma_floored,
+            ids,
+            point_names,
+        };
+        for &(line, row) in chunk {
+            let cells: Vec<&str> = split_row(row, opts.delimiter);
+            if cells.len() != names.len() {
                 return Err(err(
                     line,
-                    Some(&col_name(c)),
-                    format!("'{s}' is not a finite number"),
+                    None,
+                    format!(
+                        "row has {} fields, {width_of} has {}{}",
+                        cells.len(),
+                        names.len(),
+                        if opts.delimiter == Delimiter::Comma && opts.decimal_comma {
+                            ""
+                        } else if opts.delimiter == Delimiter::Comma && row.contains(';') {
+                            " (the file looks ';'-separated: give --delimiter ';')"
+                        } else {
+                            ""
+                        }
+                    ),
                 ));
             }
-            Ok(v)
-        };
-        let vec3 = |cols: &[usize], scale: f64| -> Result<Vector3<f64>, MeasurementError> {
-            Ok(Vector3::new(num(cols[0])?, num(cols[1])?, num(cols[2])?) * scale)
-        };
-        // Positions (and deviations) in mm, bounded so that squares cannot overflow.
-        let position = |cols: &[usize]| -> Result<Vector3<f64>, MeasurementError> {
-            let p = vec3(cols, len_scale)?;
-            for (k, &c) in cols.iter().enumerate() {
-                if p[k].abs() > MAX_ABS_POSITION_MM {
+            let num = |c: usize| -> Result<f64, MeasurementError> {
+                let s = cells[c].trim_matches('"');
+                if s.is_empty() {
+                    return Err(err(line, Some(&col_name(c)), "missing value".into()));
+                }
+                let owned;
+                let t = if opts.decimal_comma {
+                    owned = s.replace(',', ".");
+                    owned.as_str()
+                } else {
+                    s
+                };
+                let v: f64 = t.parse().map_err(|_| {
+                    let hint = if !opts.decimal_comma && s.contains(',') {
+                        " (a decimal comma? give --decimal-comma)"
+                    } else if opts.decimal_comma {
+                        ""
+                    } else {
+                        " (use '.' as the decimal mark, or give --decimal-comma)"
+                    };
+                    err(
+                        line,
+                        Some(&col_name(c)),
+                        format!("'{s}' is not a number{hint}"),
+                    )
+                })?;
+                if !v.is_finite() {
+                    return Err(err(
+                        line,
+                        Some(&col_name(c)),
+                        format!("'{s}' is not a finite number"),
+                    ));
+                }
+                Ok(v)
+            };
+            let vec3 = |cols: &[usize], scale: f64| -> Result<Vector3<f64>, MeasurementError> {
+                Ok(Vector3::new(num(cols[0])?, num(cols[1])?, num(cols[2])?) * scale)
+            };
+            // Positions (and deviations) in mm, bounded so that squares cannot overflow.
+            let position = |cols: &[usize]| -> Result<Vector3<f64>, MeasurementError> {
+                let p = vec3(cols, len_scale)?;
+                for (k, &c) in cols.iter().enumerate() {
+                    if p[k].abs() > MAX_ABS_POSITION_MM {
+                        return Err(err(
+                            line,
+                            Some(&col_name(c)),
+                            format!(
+                                "'{}' is {:e} mm from the device origin, beyond {MAX_ABS_POSITION_MM:e} mm; check the export and --length-unit",
+                                cells[c].trim_matches('"'),
+                                p[k].abs()
+                            ),
+                        ));
+                    }
+                }
+                Ok(p)
+            };
+            let mut q = [0.0; 6];
+            for (k, &c) in qcols.iter().enumerate() {
+                q[k] = opts.joint_unit.to_rad(num(c)?);
+                // No robot joint turns more than a few revolutions: beyond 10 turns the column is
+                // not a joint angle (or its unit is wrong).
+                if q[k].abs() > 20.0 * std::f64::consts::PI {
                     return Err(err(
                         line,
                         Some(&col_name(c)),
                         format!(
-                            "'{}' is {:e} mm from the device origin, beyond {MAX_ABS_POSITION_MM:e} mm; check the export and --length-unit",
-                            cells[c].trim_matches('"'),
-                            p[k].abs()
+                            "joint value {} is more than 10 turns; check the column mapping and --joint-unit (deg|rad)",
+                            cells[c].trim_matches('"')
                         ),
                     ));
                 }
             }
-            Ok(p)
-        };
-        let mut q = [0.0; 6];
-        for (k, &c) in qcols.iter().enumerate() {
-            q[k] = opts.joint_unit.to_rad(num(c)?);
-            // No robot joint turns more than a few revolutions: beyond 10 turns the column is
-            // not a joint angle (or its unit is wrong).
-            if q[k].abs() > 20.0 * std::f64::consts::PI {
-                return Err(err(
-                    line,
-                    Some(&col_name(c)),
-                    format!(
-                        "joint value {} is more than 10 turns; check the column mapping and --joint-unit (deg|rad)",
-                        cells[c].trim_matches('"')
-                    ),
-                ));
-            }
-        }
-        m.joints_rad.push(q);
-        m.lines.push(line);
-        if let Some(cols) = &xyz {
-            let empty = cols.iter().all(|&c| cells[c].is_empty());
-            if empty {
-                points.push(None);
-            } else {
-                let mut p = position(cols)?;
-                if let (Some(d), Some(dev)) = (&dxyz, opts.deviation) {
-                    let dv = position(d)?;
-                    p = match dev {
-                        Deviation::TargetMinusMeasured => p - dv,
-                        Deviation::MeasuredMinusTarget => p + dv,
-                    };
-                }
-                points.push(Some(p));
-            }
-        }
-        if let Some(cols) = &scols {
-            let mut s = vec3(cols, len_scale)?;
-            let raised = apply_floor(&mut s, opts.std_floor_mm);
-            m.sigma_floored.position += raised;
-            m.sigma_floored.position_total += 3;
-            let (lo, hi) = SIGMA_RANGE_MM;
-            if let Some(k) = (0..3).find(|&k| !(s[k] >= lo && s[k] <= hi)) {
-                let hint = if s[k] >= 0.0 && s[k] < lo {
-                    " — an export that rounds σ writes zeros: give --std-floor MM (e.g. --std-floor 0.0005 for σ rounded to 1 µm) to raise every σ below it to it"
+            m.joints_rad.push(q);
+            m.lines.push(line);
+            if let Some(cols) = &xyz {
+                let empty = cols.iter().all(|&c| cells[c].is_empty());
+                if empty {
+                    points.push(None);
                 } else {
-                    "; check --length-unit"
-                };
-                return Err(err(
-                    line,
-                    Some(&col_name(cols[k])),
-                    format!(
-                        "standard deviations must be positive, between {lo:e} and {hi:e} mm (got {:e} mm){hint}",
-                        s[k]
-                    ),
-                ));
+                    let mut p = position(cols)?;
+                    if let (Some(d), Some(dev)) = (&dxyz, opts.deviation) {
+                        let dv = position(d)?;
+                        p = match dev {
+                            Deviation::TargetMinusMeasured => p - dv,
+                            Deviation::MeasuredMinusTarget => p + dv,
+                        };
+                    }
+                    points.push(Some(p));
+                }
             }
-            sigmas.push(s);
-        }
-        if let Some(cols) = &quat {
-            if cols.iter().all(|&c| cells[c].is_empty()) {
-                rots.push(None);
-            } else {
-                let (w, x, y, z) = (num(cols[0])?, num(cols[1])?, num(cols[2])?, num(cols[3])?);
-                let nrm = (w * w + x * x + y * y + z * z).sqrt();
-                if (nrm - 1.0).abs() > 1e-3 {
+            if let Some(cols) = &scols {
+                let mut s = vec3(cols, len_scale)?;
+                let raised = apply_floor(&mut s, opts.std_floor_mm);
+                m.sigma_floored.position += raised;
+                m.sigma_floored.position_total += 3;
+                let (lo, hi) = SIGMA_RANGE_MM;
+                if let Some(k) = (0..3).find(|&k| !(s[k] >= lo && s[k] <= hi)) {
+                    let hint = if s[k] >= 0.0 && s[k] < lo {
+                        " — an export that rounds σ writes zeros: give --std-floor MM (e.g. --std-floor 0.0005 for σ rounded to 1 µm) to raise every σ below it to it"
+                    } else {
+                        "; check --length-unit"
+                    };
                     return Err(err(
                         line,
-                        Some(&col_name(cols[0])),
+                        Some(&col_name(cols[k])),
                         format!(
-                            "quaternion qw,qx,qy,qz has norm {nrm:.6}, not 1 (order must be w, x, y, z)"
+                            "standard deviations must be positive, between {lo:e} and {hi:e} mm (got {:e} mm){hint}",
+                            s[k]
                         ),
                     ));
                 }
-                let uq = UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(w, x, y, z));
-                rots.push(Some(*uq.to_rotation_matrix().matrix()));
+                sigmas.push(s);
             }
-        }
-        if let (Some(cols), Some(fmt)) = (&angles, opts.rotation) {
-            if cols.iter().all(|&c| cells[c].is_empty()) {
-                rots.push(None);
-            } else {
-                let a = vec3(cols, 1.0)?.map(|v| opts.angle_unit.to_rad(v));
-                rots.push(Some(fmt.matrix(a)));
-            }
-        }
-        if let Some(cols) = &srot {
-            let mut s = vec3(cols, 1.0)?.map(|v| opts.angle_unit.to_rad(v));
-            let raised = apply_floor(&mut s, opts.std_floor_rad);
-            m.sigma_floored.orientation += raised;
-            m.sigma_floored.orientation_total += 3;
-            let (lo, hi) = SIGMA_ROT_RANGE_RAD;
-            if let Some(k) = (0..3).find(|&k| !(s[k] >= lo && s[k] <= hi)) {
-                let hint = if s[k] >= 0.0 && s[k] < lo {
-                    " — an export that rounds σ writes zeros: give --std-floor MM,RAD to raise every σ below the floor to it"
+            if let Some(cols) = &quat {
+                if cols.iter().all(|&c| cells[c].is_empty()) {
+                    rots.push(None);
                 } else {
-                    "; check --angle-unit"
-                };
-                return Err(err(
-                    line,
-                    Some(&col_name(cols[k])),
-                    format!(
-                        "orientation standard deviations must be positive, between {lo:e} and {hi:.4} rad (got {:e} rad){hint}",
-                        s[k]
-                    ),
-                ));
+                    let (w, x, y, z) = (num(cols[0])?, num(cols[1])?, num(cols[2])?, num(cols[3])?);
+                    let nrm = (w * w + x * x + y * y + z * z).sqrt();
+                    if (nrm - 1.0).abs() > 1e-3 {
+                        return Err(err(
+                            line,
+                            Some(&col_name(cols[0])),
+                            format!(
+                                "quaternion qw,qx,qy,qz has norm {nrm:.6}, not 1 (order must be w, x, y, z)"
+                            ),
+                        ));
+                    }
+                    let uq = UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(w, x, y, z));
+                    rots.push(Some(*uq.to_rotation_matrix().matrix()));
+                }
             }
-            srots.push(s);
-        }
-        if let (Some(ids), Some(c)) = (m.ids.as_mut(), idcol) {
-            ids.push(cells[c].to_string());
-        }
-        if let (Some(p), Some(c)) = (m.point_names.as_mut(), pointcol) {
-            if cells[c].is_empty() {
-                return Err(err(
-                    line,
-                    Some("point"),
-                    "missing reflector name (every row of a multi-reflector file names its point)"
-                        .into(),
-                ));
+            if let (Some(cols), Some(fmt)) = (&angles, opts.rotation) {
+                if cols.iter().all(|&c| cells[c].is_empty()) {
+                    rots.push(None);
+                } else {
+                    let a = vec3(cols, 1.0)?.map(|v| opts.angle_unit.to_rad(v));
+                    rots.push(Some(fmt.matrix(a)));
+                }
             }
-            p.push(cells[c].to_string());
+            if let Some(cols) = &srot {
+                let mut s = vec3(cols, 1.0)?.map(|v| opts.angle_unit.to_rad(v));
+                let raised = apply_floor(&mut s, opts.std_floor_rad);
+                m.sigma_floored.orientation += raised;
+                m.sigma_floored.orientation_total += 3;
+                let (lo, hi) = SIGMA_ROT_RANGE_RAD;
+                if let Some(k) = (0..3).find(|&k| !(s[k] >= lo && s[k] <= hi)) {
+                    let hint = if s[k] >= 0.0 && s[k] < lo {
+                        " — an export that rounds σ writes zeros: give --std-floor MM,RAD to raise every σ below the floor to it"
+                    } else {
+                        "; check --angle-unit"
+                    };
+                    return Err(err(
+                        line,
+                        Some(&col_name(cols[k])),
+                        format!(
+                            "orientation standard deviations must be positive, between {lo:e} and {hi:.4} rad (got {:e} rad){hint}",
+                            s[k]
+                        ),
+                    ));
+                }
+                srots.push(s);
+            }
+            if let (Some(ids), Some(c)) = (m.ids.as_mut(), idcol) {
+                ids.push(cells[c].to_string());
+            }
+            if let (Some(p), Some(c)) = (m.point_names.as_mut(), pointcol) {
+                if cells[c].is_empty() {
+                    return Err(err(
+                        line,
+                        Some("point"),
+                        "missing reflector name (every row of a multi-reflector file names its point)"
+                            .into(),
+                    ));
+                }
+                p.push(cells[c].to_string());
+            }
         }
+        Ok(r)
+    };
+    let parts: Vec<Result<RowsRead, MeasurementError>> = {
+        use rayon::prelude::*;
+        data_rows
+            .par_chunks(CSV_CHUNK_ROWS)
+            .map(parse_rows)
+            .collect()
+    };
+    let mut points: Vec<Option<Vector3<f64>>> = Vec::with_capacity(data_rows.len());
+    let mut sigmas = Vec::new();
+    let mut rots: Vec<Option<Matrix3<f64>>> = Vec::new();
+    let mut srots = Vec::new();
+    for part in parts {
+        let part = part?;
+        m.joints_rad.extend(part.joints_rad);
+        m.lines.extend(part.lines);
+        m.sigma_floored.position += part.sigma_floored.position;
+        m.sigma_floored.position_total += part.sigma_floored.position_total;
+        m.sigma_floored.orientation += part.sigma_floored.orientation;
+        m.sigma_floored.orientation_total += part.sigma_floored.orientation_total;
+        if let (Some(a), Some(b)) = (m.ids.as_mut(), part.ids) {
+            a.extend(b);
+        }
+        if let (Some(a), Some(b)) = (m.point_names.as_mut(), part.point_names) {
+            a.extend(b);
+        }
+        points.extend(part.points);
+        sigmas.extend(part.sigmas);
+        rots.extend(part.rots);
+        srots.extend(part.srots);
     }
     if m.joints_rad.is_empty() {
         return Err(err(
@@ -874,6 +929,32 @@ pub fn parse_with(
         m.sigma_mm = Some(sigmas);
     }
     Ok(m)
+}
+
+/// Data rows per parallel chunk of the CSV reader.
+const CSV_CHUNK_ROWS: usize = 1024;
+
+/// What a chunk of data rows gives ([`parse_with`]), appended in order.
+#[derive(Default)]
+struct RowsRead {
+    joints_rad: Vec<[f64; 6]>,
+    lines: Vec<usize>,
+    sigma_floored: SigmaFloored,
+    ids: Option<Vec<String>>,
+    point_names: Option<Vec<String>>,
+    points: Vec<Option<Vector3<f64>>>,
+    sigmas: Vec<Vector3<f64>>,
+    rots: Vec<Option<Matrix3<f64>>>,
+    srots: Vec<Vector3<f64>>,
+}
+
+/// The fields of [`Measurements`] a row appends to, as the row loop names them.
+struct RowsView<'a> {
+    joints_rad: &'a mut Vec<[f64; 6]>,
+    lines: &'a mut Vec<usize>,
+    sigma_floored: &'a mut SigmaFloored,
+    ids: &'a mut Option<Vec<String>>,
+    point_names: &'a mut Option<Vec<String>>,
 }
 
 /// Raises the non-negative entries of `s` below `floor` to it; returns how many it raised.

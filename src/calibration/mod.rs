@@ -494,6 +494,20 @@ fn spread(p: &[Vector3<f64>]) -> f64 {
 
 /// Refuses data whose scale cannot match the model: positions in metres read as mm, or joints
 /// in radians read as degrees.
+/// Poses per task of the parallel passes below (fewer are not worth a task).
+const PAR_POSES: usize = 256;
+
+/// The predicted positions of the first `m` rows, computed in parallel (each row's numbers are
+/// its own: the same as one after the other).
+fn par_positions(ev: &crate::identification::RowEvaluator<'_>, m: usize) -> Vec<Vector3<f64>> {
+    use rayon::prelude::*;
+    (0..m)
+        .into_par_iter()
+        .with_min_len(PAR_POSES)
+        .map(|i| ev.pose(i).t)
+        .collect()
+}
+
 fn check_units(
     model: &Model,
     params: &[f64],
@@ -502,11 +516,15 @@ fn check_units(
     measured: &[Vector3<f64>],
 ) -> Result<(), CalibrationError> {
     let chain = model.prepare(params);
-    let nominal: Vec<Vector3<f64>> = joints
-        .iter()
-        .zip(qsc)
-        .map(|(q, sc)| chain.fk_from_table(&Pose::identity(), q, Some(sc)).t)
-        .collect();
+    let nominal: Vec<Vector3<f64>> = {
+        use rayon::prelude::*;
+        joints
+            .par_iter()
+            .zip(qsc)
+            .with_min_len(PAR_POSES)
+            .map(|(q, sc)| chain.fk_from_table(&Pose::identity(), q, Some(sc)).t)
+            .collect()
+    };
     let (sn, sm) = (spread(&nominal), spread(measured));
     if sn > 10.0 && sm < 0.01 * sn {
         return Err(CalibrationError::Input(format!(
@@ -798,7 +816,7 @@ pub fn calibrate_poses(
         // Without the sine/cosine table: the analysis below sees this registration, and which
         // of two exactly redundant parameters it removes first is decided by rounding.
         let ev = problem.evaluator(&start);
-        let pts: Vec<Vector3<f64>> = (0..m).map(|i| ev.pose(i).t).collect();
+        let pts = par_positions(&ev, m);
         kabsch(&pts, data.measured)
     };
     problem.pre = registration;
@@ -1338,7 +1356,14 @@ fn orientation_spread_deg(
 ) -> f64 {
     let m = problem.joints.len();
     let ev = problem.evaluator_with(params, Some(qsc));
-    let rots: Vec<Matrix3<f64>> = (0..m).map(|i| ev.pose(i).r).collect();
+    let rots: Vec<Matrix3<f64>> = {
+        use rayon::prelude::*;
+        (0..m)
+            .into_par_iter()
+            .with_min_len(PAR_POSES)
+            .map(|i| ev.pose(i).r)
+            .collect()
+    };
     let mean = nearest_rotation(&rots.iter().sum::<Matrix3<f64>>());
     rots.iter()
         .map(|r| {
@@ -2173,7 +2198,7 @@ fn shared_fold_fits(
     let qsc = joint_sin_cos(&train.joints);
     let pts: Vec<Vector3<f64>> = {
         let ev = all.evaluator_with(&x0, Some(&qsc));
-        (0..m).map(|i| ev.pose(i).t).collect()
+        par_positions(&ev, m)
     };
     let rows_of = |f: usize| -> Vec<usize> { (0..m).filter(|&i| fold_of[i] != f).collect() };
     let regs: Vec<Pose> = (0..k)
