@@ -18,7 +18,9 @@
 //! after the model's).
 
 use crate::kinematics::rotation_error;
-use crate::kinematics::{JacobianScratch, JointSinCos, Model, Pose, PreparedChain, joint_sin_cos};
+use crate::kinematics::{
+    JacobianScratch, JointSinCos, LANES, Model, Pose, PreparedChain, joint_sin_cos,
+};
 use crate::stats::ErrorStats;
 use nalgebra::{DMatrix, DVector, Matrix3, Vector3};
 use serde::Serialize;
@@ -634,30 +636,65 @@ impl PoseProblem<'_> {
             && self.orientation.is_none()
             && self.tools.is_none()
             && self.compliance.is_none();
-        for i in rows {
-            if end_frame {
-                row.clear();
-                row.resize(3 * nt, 0.0);
-                let chain = ev.chain(i).end_frame_position_jacobian(
-                    &self.joints[i],
-                    ev.row_sin_cos(i),
-                    &mut row,
-                    nt,
-                );
-                let pose = self.pre.compose(&chain);
-                let r = self.measured[i] - pose.t;
-                let re = pose.r.transpose() * r;
-                for k in 0..3 {
-                    for (c, &p) in free.iter().enumerate() {
-                        line[c] = row[k * nt + p];
+        if end_frame {
+            // One pose's rows and residual, as the chain's sweep gave them.
+            macro_rules! emit {
+                ($i:expr, $entry:expr, $chain:expr) => {{
+                    let (i, chain): (usize, Pose) = ($i, $chain);
+                    let pose = self.pre.compose(&chain);
+                    let r = self.measured[i] - pose.t;
+                    let re = pose.r.transpose() * r;
+                    for k in 0..3 {
+                        for (c, &p) in free.iter().enumerate() {
+                            line[c] = $entry(k * nt + p);
+                        }
+                        f(&line, re[k]);
                     }
-                    f(&line, re[k]);
-                }
-                if let Some(res) = res.as_deref_mut() {
-                    res.0.push(r);
-                }
-                continue;
+                    if let Some(res) = res.as_deref_mut() {
+                        res.0.push(r);
+                    }
+                }};
             }
+            // LANES poses per sweep where their sines and cosines are tabled (the same
+            // numbers as one pose at a time), the rest one by one.
+            let mut lanes = vec![0.0; LANES * 3 * nt];
+            let mut i = rows.start;
+            while i < rows.end {
+                let tabled = (i + LANES <= rows.end)
+                    .then(|| -> Option<[&JointSinCos; LANES]> {
+                        let mut sc = [ev.row_sin_cos(i)?; LANES];
+                        for (l, v) in sc.iter_mut().enumerate().skip(1) {
+                            *v = ev.row_sin_cos(i + l)?;
+                        }
+                        Some(sc)
+                    })
+                    .flatten();
+                if let Some(sc) = tabled {
+                    lanes.fill(0.0);
+                    let q = std::array::from_fn(|l| &self.joints[i + l]);
+                    let chains = ev
+                        .chain(i)
+                        .end_frame_position_jacobian_lanes(q, sc, &mut lanes, nt);
+                    for (l, chain) in chains.into_iter().enumerate() {
+                        emit!(i + l, |e: usize| lanes[e * LANES + l], chain);
+                    }
+                    i += LANES;
+                } else {
+                    row.clear();
+                    row.resize(3 * nt, 0.0);
+                    let chain = ev.chain(i).end_frame_position_jacobian(
+                        &self.joints[i],
+                        ev.row_sin_cos(i),
+                        &mut row,
+                        nt,
+                    );
+                    emit!(i, |e: usize| row[e], chain);
+                    i += 1;
+                }
+            }
+            return;
+        }
+        for i in rows {
             let pose = ev.row_jacobian(i, orient, &mut row);
             let w = self.weight(i);
             let r = self.measured[i] - pose.t;

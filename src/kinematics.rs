@@ -1057,7 +1057,90 @@ impl PreparedChain {
             t: Vector3::new(t[0], t[1], t[2]),
         }
     }
+
+    /// [`PreparedChain::end_frame_position_jacobian`] of [`LANES`] poses at once, with their
+    /// joints' sines and cosines: the same operations in the same order for each pose (bit
+    /// for bit the same columns and pose; a test compares), the poses side by side so that
+    /// the compiler can use vector lanes. `out` holds the poses' rows interleaved: entry
+    /// `(r, c)` of pose `l` at `(r · stride + c) · LANES + l` (zeroed by the caller).
+    pub fn end_frame_position_jacobian_lanes(
+        &self,
+        q: [&[f64; 6]; LANES],
+        qsc: [&JointSinCos; LANES],
+        out: &mut [f64],
+        stride: usize,
+    ) -> [Pose; LANES] {
+        const L: usize = LANES;
+        let n = stride;
+        assert!(out.len() >= L * 3 * n);
+        let mut m = [[[0.0f64; L]; 3]; 3];
+        for (i, row) in m.iter_mut().enumerate() {
+            row[i] = [1.0; L];
+        }
+        let mut t = [[0.0f64; L]; 3];
+        for op in self.ops.iter().rev() {
+            let c = op.param;
+            let a = op.kind.axis() as usize;
+            if op.kind.is_rotation() {
+                let zero = [0.0; L];
+                let neg = |v: [f64; L]| v.map(|x| -x);
+                let u = match a {
+                    0 => [zero, neg(t[2]), t[1]],
+                    1 => [t[2], zero, neg(t[0])],
+                    _ => [neg(t[1]), t[0], zero],
+                };
+                for j in 0..3 {
+                    let o = &mut out[(j * n + c) * L..][..L];
+                    for l in 0..L {
+                        o[l] += u[0][l] * m[0][j][l] + u[1][l] * m[1][j][l] + u[2][l] * m[2][j][l];
+                    }
+                }
+                let mut sn = [0.0; L];
+                let mut cs = [0.0; L];
+                for l in 0..L {
+                    (sn[l], cs[l]) = match op.joint {
+                        Some(j) if j < 6 => op.added_sin_cos(qsc[l][j]),
+                        Some(j) => (op.value + q[l][j]).sin_cos(),
+                        None => op.sin_cos,
+                    };
+                }
+                let (b, d) = rotation_columns(op.kind);
+                let (rb, rd) = (m[b], m[d]);
+                for j in 0..3 {
+                    for l in 0..L {
+                        m[b][j][l] = cs[l] * rb[j][l] - sn[l] * rd[j][l];
+                        m[d][j][l] = sn[l] * rb[j][l] + cs[l] * rd[j][l];
+                    }
+                }
+                let (tb, td) = (t[b], t[d]);
+                for l in 0..L {
+                    t[b][l] = cs[l] * tb[l] - sn[l] * td[l];
+                    t[d][l] = sn[l] * tb[l] + cs[l] * td[l];
+                }
+            } else {
+                for l in 0..L {
+                    t[a][l] += match op.joint {
+                        Some(j) => op.value + q[l][j],
+                        None => op.value,
+                    };
+                }
+                for j in 0..3 {
+                    let o = &mut out[(j * n + c) * L..][..L];
+                    for l in 0..L {
+                        o[l] += m[a][j][l];
+                    }
+                }
+            }
+        }
+        std::array::from_fn(|l| Pose {
+            r: Matrix3::from_fn(|i, j| m[i][j][l]),
+            t: Vector3::new(t[0][l], t[1][l], t[2][l]),
+        })
+    }
 }
+
+/// Poses of one [`PreparedChain::end_frame_position_jacobian_lanes`].
+pub const LANES: usize = 4;
 
 /// Sines and cosines of one pose's six joint values, `(sin q_j, cos q_j)`.
 pub type JointSinCos = [(f64, f64); 6];
@@ -1214,6 +1297,49 @@ mod tests {
                         "column {c}: {col:?} vs {want:?}"
                     );
                 }
+            }
+        }
+    }
+
+    #[test]
+    fn end_frame_jacobian_of_several_poses_is_that_of_each_bit_for_bit() {
+        // The lane version is a fast path of the one-pose sweep: same columns, same pose,
+        // to the bit, for a perturbed IRB 140 and a UR5 (other op kinds), with a stride wider
+        // than the parameters.
+        for m in [crate::robots::irb140(), crate::robots::ur5()] {
+            let mut p = m.nominal.clone();
+            for (k, v) in p.iter_mut().enumerate() {
+                *v += 1e-3 * (k as f64 - 7.5);
+            }
+            let chain = m.prepare(&p);
+            let n = m.n_params() + 2;
+            let joints = crate::simulation::Simulator::new(9).random_joints(&m, 4 * LANES);
+            let tab = joint_sin_cos(&joints);
+            for g in 0..4 {
+                let i = g * LANES;
+                let mut out = vec![0.0; LANES * 3 * n];
+                let poses = chain.end_frame_position_jacobian_lanes(
+                    std::array::from_fn(|l| &joints[i + l]),
+                    std::array::from_fn(|l| &tab[i + l]),
+                    &mut out,
+                    n,
+                );
+                for l in 0..LANES {
+                    let mut one = vec![0.0; 3 * n];
+                    let pose = chain.end_frame_position_jacobian(
+                        &joints[i + l],
+                        Some(&tab[i + l]),
+                        &mut one,
+                        n,
+                    );
+                    let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                    let mine: Vec<f64> = (0..3 * n).map(|e| out[e * LANES + l]).collect();
+                    assert_eq!(bits(&mine), bits(&one));
+                    assert_eq!(bits(pose.r.as_slice()), bits(poses[l].r.as_slice()));
+                    assert_eq!(bits(pose.t.as_slice()), bits(poses[l].t.as_slice()));
+                }
+                // Not a vacuous comparison: the columns move the point by up to metres.
+                assert!(out.iter().any(|v| v.abs() > 100.0));
             }
         }
     }
