@@ -835,7 +835,7 @@ impl PoseProblem<'_> {
             if let Some(red) = red.as_mut() {
                 red.push(row, b);
             }
-            blk.column_mut(k).copy_from_slice(row);
+            blk.as_mut_slice()[k * nf..(k + 1) * nf].copy_from_slice(row);
             bb[k] = b;
             k += 1;
             if k == BLOCK {

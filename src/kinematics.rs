@@ -1147,8 +1147,11 @@ pub type JointSinCos = [(f64, f64); 6];
 
 /// [`JointSinCos`] of every pose (computed once for the many passes of an identification).
 pub fn joint_sin_cos(joints: &[[f64; 6]]) -> Vec<JointSinCos> {
+    use rayon::prelude::*;
+    // In parallel (each pose's numbers are its own).
     joints
-        .iter()
+        .par_iter()
+        .with_min_len(256)
         .map(|q| std::array::from_fn(|j| q[j].sin_cos()))
         .collect()
 }

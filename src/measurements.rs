@@ -268,6 +268,21 @@ pub fn parse_bytes_with(
     parse_with(&text, file, opts)
 }
 
+/// [`parse_bytes_with`] on borrowed bytes (the same checks and messages).
+pub fn parse_slice_with(
+    bytes: &[u8],
+    file: &str,
+    opts: &ImportOptions,
+) -> Result<Measurements, MeasurementError> {
+    let text = std::str::from_utf8(bytes).map_err(|e| MeasurementError {
+        file: file.to_string(),
+        line: 0,
+        column: None,
+        message: format!("not UTF-8/ASCII text ({e}); save the export as UTF-8 CSV"),
+    })?;
+    parse_with(text, file, opts)
+}
+
 /// Parses measurement CSV text; `file` is only used in error messages.
 pub fn parse(text: &str, file: &str) -> Result<Measurements, MeasurementError> {
     parse_with(text, file, &ImportOptions::default())

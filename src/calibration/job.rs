@@ -308,9 +308,13 @@ pub fn calibrate(
             let bytes = std::fs::read(path)
                 .map_err(|e| JobError::failed(format!("cannot read {}", path.display()), e))?;
             provenance.insert("data_file".into(), json!(path.display().to_string()));
-            provenance.insert("data_sha256".into(), json!(hex(&Sha256::digest(&bytes))));
-            let mut m =
-                measurements::parse_bytes_with(bytes, &path.display().to_string(), req.import)?;
+            // The digest and the rows at the same time.
+            let (digest, parsed) = rayon::join(
+                || hex(&Sha256::digest(&bytes)),
+                || measurements::parse_slice_with(&bytes, &path.display().to_string(), req.import),
+            );
+            provenance.insert("data_sha256".into(), json!(digest));
+            let mut m = parsed?;
             if let Some(line) = floor_report(req.import, &m.sigma_floored) {
                 notice(Notice::Note(format!("{}: {line}", path.display())));
                 provenance.insert("std_floor".into(), json!(line));
