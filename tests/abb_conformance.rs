@@ -197,6 +197,9 @@ fn irb120_backup_main_module_fits_48_of_48() {
 
 #[test]
 fn robotica_unal_irb140_fits_about_70_percent() {
+    if common::shared_dir().is_none() {
+        return;
+    }
     // The module's first block of targets (lines 2–24) was typed by hand: its wrist quadrants
     // are one off; the targets taught on the robot fit.
     let m1 = corpus("Robotica-UNAL-G3-A__robotics_lab1__RAPID__Module1.mod");
@@ -216,6 +219,9 @@ fn robotica_unal_irb140_fits_about_70_percent() {
 
 #[test]
 fn placeholder_confdata_and_undeclared_tools_are_not_scored() {
+    if common::shared_dir().is_none() {
+        return;
+    }
     // DP.mod (IRB 120-3/0.6): every target carries confdata [0,0,0,0].
     let rep = fits(
         &corpus("rparak__VInRoS_ABB_RS__BACKUP__120-101618_BACKUP_2024-06-25__HOME__DP.mod"),
@@ -386,6 +392,9 @@ fn moves_under_confl_off_are_reported() {
 
 #[test]
 fn irb2600_pyramid_fits_58_percent_one_confdata_for_all() {
+    if common::shared_dir().is_none() {
+        return;
+    }
     // A generator wrote the confdata; the IRB 2600-12/1.85 reaches 576 of the 1000 targets
     // in it (the 1.65 m arm cannot reach p0).
     let rep = fits(
@@ -401,6 +410,9 @@ fn irb2600_pyramid_fits_58_percent_one_confdata_for_all() {
 
 #[test]
 fn irb1200_snakes_and_ladders_fits_where_moved_to() {
+    if common::shared_dir().is_none() {
+        return;
+    }
     let rep = fits(
         &corpus("umairfaisal__Snakes-and-Ladders-Game-with-ABB-Robot-__Robtargets.mod"),
         &[&corpus(

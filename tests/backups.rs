@@ -14,6 +14,9 @@ fn dir(name: &str) -> std::path::PathBuf {
 
 #[test]
 fn irb120_backup_robot_tasks_and_no_absolute_accuracy() {
+    if common::shared_dir().is_none() {
+        return;
+    }
     let root = dir("irb120_topsy_BACKUP_2024-08-08");
     assert!(backup::is_backup(&root));
     let b = backup::read(&root).expect("reads");
@@ -41,6 +44,9 @@ fn irb120_backup_robot_tasks_and_no_absolute_accuracy() {
 
 #[test]
 fn irb1200_backup_runs_absolute_accuracy_with_three_signs() {
+    if common::shared_dir().is_none() {
+        return;
+    }
     let b = backup::read(&dir("irb1200_samxl_grinding")).expect("reads");
     assert_eq!(b.robots[0].robot_type, "ROB1_1200_0.9_5_TypeB");
     let aa = &b.absolute_accuracy;
@@ -63,6 +69,9 @@ fn irb1200_backup_runs_absolute_accuracy_with_three_signs() {
 
 #[test]
 fn every_cfg_file_of_both_backups_parses() {
+    if common::shared_dir().is_none() {
+        return;
+    }
     let mut n = 0;
     for b in ["irb120_topsy_BACKUP_2024-08-08", "irb1200_samxl_grinding"] {
         for e in std::fs::read_dir(dir(b).join("SYSPAR")).unwrap() {
@@ -104,6 +113,9 @@ fn identity_calibration(preset: &str, dir: &std::path::Path) -> std::path::PathB
 
 #[test]
 fn both_backups_round_trip_byte_for_byte_with_an_identity_calibration() {
+    if common::shared_dir().is_none() {
+        return;
+    }
     let tmp = tempfile::tempdir().unwrap();
     let mut modules_checked = 0;
     for (name, preset) in [
@@ -144,6 +156,9 @@ fn both_backups_round_trip_byte_for_byte_with_an_identity_calibration() {
 
 #[test]
 fn a_backup_running_absolute_accuracy_is_refused_with_the_evidence() {
+    if common::shared_dir().is_none() {
+        return;
+    }
     let tmp = tempfile::tempdir().unwrap();
     let cal = identity_calibration("irb1200-5-0.9", tmp.path());
     let module = dir("irb1200_samxl_grinding").join("RAPID/TASK1/PROGMOD/Grinding.mod");
@@ -178,6 +193,9 @@ fn a_backup_running_absolute_accuracy_is_refused_with_the_evidence() {
 
 #[test]
 fn a_backup_of_another_robot_is_refused_naming_both() {
+    if common::shared_dir().is_none() {
+        return;
+    }
     let tmp = tempfile::tempdir().unwrap();
     let cal = identity_calibration("irb140", tmp.path());
     let module = dir("irb120_topsy_BACKUP_2024-08-08").join("RAPID/TASK1/PROGMOD/MainModule.mod");
@@ -215,6 +233,9 @@ fn synthetic_backup(root: &std::path::Path, robot_extra: &str, module: &str) -> 
 
 #[test]
 fn a_backups_base_frame_is_applied_and_a_coordinated_one_fails_its_targets() {
+    if common::shared_dir().is_none() {
+        return;
+    }
     let tmp = tempfile::tempdir().unwrap();
     // The calibration pose of an IRB 140 hung from the ceiling 2 m up (base turned half a turn
     // about x): in the world it is at (515, 0, 1288) pointing up.
@@ -266,6 +287,9 @@ fn a_backups_base_frame_is_applied_and_a_coordinated_one_fails_its_targets() {
 
 #[test]
 fn whole_backups_round_trip_as_trees_with_an_identity_calibration() {
+    if common::shared_dir().is_none() {
+        return;
+    }
     let tmp = tempfile::tempdir().unwrap();
     for (name, preset) in [
         ("irb120_topsy_BACKUP_2024-08-08", "irb120"),
@@ -295,6 +319,9 @@ fn whole_backups_round_trip_as_trees_with_an_identity_calibration() {
 
 #[test]
 fn a_backup_tree_compensates_with_a_simulated_irb120_and_never_half_writes() {
+    if common::shared_dir().is_none() {
+        return;
+    }
     let tmp = tempfile::tempdir().unwrap();
     let run = |args: &[&str]| common::out(common::rapidfix().current_dir(tmp.path()).args(args));
     let (c, _, e) = run(&[
@@ -385,6 +412,9 @@ fn a_backup_tree_compensates_with_a_simulated_irb120_and_never_half_writes() {
 
 #[test]
 fn the_library_compensates_and_checks_a_backup_as_the_commands_do() {
+    if common::shared_dir().is_none() {
+        return;
+    }
     use rapidfix::check::{CheckOptions, CheckRequest, check_tree};
     use rapidfix::compensation::job::{Notice, Settings, TreeOutput, TreeRequest, compensate_tree};
     let tmp = tempfile::tempdir().unwrap();

@@ -244,5 +244,7 @@ fn compensated_modules_are_byte_identical_to_the_pre_optimisation_output() {
         .iter()
         .filter(|l| l.split('\t').nth(2) != Some("-"))
         .count();
-    assert!(written >= 30, "only {written} modules written");
+    // (Without ../shared only the crate's samples run: 8 of their 9 cases write a module.)
+    let least = if shared.is_some() { 30 } else { 8 };
+    assert!(written >= least, "only {written} modules written");
 }

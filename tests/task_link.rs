@@ -18,6 +18,9 @@ const MOVES: &str = "umairfaisal__Snakes-and-Ladders-Game-with-ABB-Robot-__Snake
 
 #[test]
 fn snakes_and_ladders_targets_are_reached_through_arrays_and_assignments() {
+    if common::shared_dir().is_none() {
+        return;
+    }
     let mut modules = vec![
         rapid::read(&corpus(TARGETS)).expect("parses"),
         rapid::read(&corpus(MOVES)).expect("parses (arrays of names are valid RAPID)"),
@@ -70,6 +73,9 @@ fn snakes_and_ladders_targets_are_reached_through_arrays_and_assignments() {
 
 #[test]
 fn the_pair_compensates_as_one_program_on_a_simulated_irb1200() {
+    if common::shared_dir().is_none() {
+        return;
+    }
     let dir = tempfile::tempdir().unwrap();
     let run = |args: &[&str]| out(rapidfix().current_dir(dir.path()).args(args));
     let (c, _, e) = run(&[
