@@ -1908,12 +1908,9 @@ mod exact_qr {
     pub(super) fn qr_in_place(a: &mut [f64], nr: usize, nc: usize) -> Vec<f64> {
         #[cfg(target_arch = "x86_64")]
         {
-            // SAFETY (both): the CPU has the feature (checked just before); it only lets the
-            // compiler use wider lanes for the same per-element operations (Rust never fuses
-            // a multiply and an add), so the bits are those of the plain version.
-            if std::arch::is_x86_feature_detected!("avx512f") {
-                return unsafe { qr_in_place_avx512(a, nr, nc) };
-            }
+            // SAFETY: the CPU has AVX2 (checked just before); it only lets the compiler use
+            // wider lanes for the same per-element operations (Rust never fuses a multiply
+            // and an add), so the bits are those of the plain version.
             if std::arch::is_x86_feature_detected!("avx2") {
                 return unsafe { qr_in_place_avx2(a, nr, nc) };
             }
@@ -1921,11 +1918,6 @@ mod exact_qr {
         qr_in_place_plain(a, nr, nc)
     }
 
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx512f")]
-    fn qr_in_place_avx512(a: &mut [f64], nr: usize, nc: usize) -> Vec<f64> {
-        qr_in_place_plain(a, nr, nc)
-    }
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
