@@ -1918,7 +1918,6 @@ mod exact_qr {
         qr_in_place_plain(a, nr, nc)
     }
 
-
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
     fn qr_in_place_avx2(a: &mut [f64], nr: usize, nc: usize) -> Vec<f64> {
