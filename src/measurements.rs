@@ -1030,6 +1030,74 @@ mod tests {
     }
 
     #[test]
+    fn rows_read_in_chunks_are_the_rows_one_by_one_and_the_first_bad_row_is_the_error() {
+        // More rows than three chunks (CSV_CHUNK_ROWS), with ids, σ raised to a floor and
+        // comment lines between: every row's values and line as when it is the file's only
+        // row, the floors counted over all chunks; and a bad row in an early chunk is the
+        // error even when a later chunk has one too.
+        let n = 3 * CSV_CHUNK_ROWS + 17;
+        let header = "id,q1,q2,q3,q4,q5,q6,x,y,z,sx,sy,sz";
+        let row = |i: usize| {
+            format!(
+                "P{i},{},0,0,0,0,{},{},{},3,0.001,0.02,0.02",
+                i as f64 * 0.01,
+                -(i as f64) * 0.02,
+                i,
+                2 * i
+            )
+        };
+        let mut text = format!("{header}\n");
+        for i in 0..n {
+            if i % 500 == 0 {
+                text.push_str("# a comment\n");
+            }
+            text.push_str(&row(i));
+            text.push('\n');
+        }
+        let opts = ImportOptions {
+            std_floor_mm: Some(0.01),
+            ..Default::default()
+        };
+        let m = parse_with(&text, "m.csv", &opts).unwrap();
+        assert_eq!(m.joints_rad.len(), n);
+        let (pts, sig, ids) = (
+            m.points_mm.as_ref().unwrap(),
+            m.sigma_mm.as_ref().unwrap(),
+            m.ids.as_ref().unwrap(),
+        );
+        for i in (0..n).step_by(37).chain([n - 1]) {
+            let one = parse_with(&format!("{header}\n{}\n", row(i)), "m.csv", &opts).unwrap();
+            assert_eq!(m.joints_rad[i], one.joints_rad[0]);
+            assert_eq!(pts[i], one.points_mm.as_ref().unwrap()[0]);
+            assert_eq!(sig[i], one.sigma_mm.as_ref().unwrap()[0]);
+            assert_eq!(ids[i], format!("P{i}"));
+            assert_eq!(m.lines[i], 2 + i + i / 500 + 1);
+        }
+        assert!((m.joints_rad[n - 1][0] - ((n - 1) as f64 * 0.01).to_radians()).abs() < 1e-15);
+        assert_eq!(m.sigma_floored.position, n);
+        assert_eq!(m.sigma_floored.position_total, 3 * n);
+        // Bad rows in the second and the third chunk: the second's is the error.
+        let (early, late) = (CSV_CHUNK_ROWS + 300, 2 * CSV_CHUNK_ROWS + 5);
+        let bad = text
+            .replace(&format!("{}\n", row(late)), "P,1,2,3\n")
+            .replace(
+                &format!("{}\n", row(early)),
+                &format!("{}\n", row(early).replace(",3,", ",z,")),
+            );
+        let e = parse_with(&bad, "m.csv", &opts).unwrap_err();
+        assert_eq!(
+            (e.line, e.column.as_deref()),
+            (2 + early + early / 500 + 1, Some("z"))
+        );
+        assert!(e.message.contains("'z' is not a number"), "{e}");
+        // Only the late one: it is the error.
+        let bad = text.replace(&format!("{}\n", row(late)), "P,1,2,3\n");
+        let e = parse_with(&bad, "m.csv", &opts).unwrap_err();
+        assert_eq!(e.line, 2 + late + late / 500 + 1);
+        assert!(e.message.contains("row has 4 fields"), "{e}");
+    }
+
+    #[test]
     fn joint_values_beyond_ten_turns_are_refused() {
         let e = parse("q1,q2,q3,q4,q5,q6,x,y,z\n0,0,1e308,0,0,0,1,2,3\n", "m.csv").unwrap_err();
         assert_eq!((e.line, e.column.as_deref()), (2, Some("q3")));
