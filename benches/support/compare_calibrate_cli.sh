@@ -5,6 +5,8 @@
 #   benches/support/compare_calibrate_cli.sh OLD_BINARY NEW_BINARY [SHARED]
 set -uo pipefail
 OLD=$(realpath "$1"); NEW=$(realpath "$2"); SHARED=$(realpath "${3:-../shared}")
+# The reports' generation time, pinned (else two runs a second apart differ in it).
+export SOURCE_DATE_EPOCH=1800000000
 RD=$SHARED/real_data
 W=$(mktemp -d)
 UR5="--columns id=step_order,x=x_t,y=y_t,z=z_t,dx=x_dif,dy=y_dif,dz=z_dif,q1=joint_1,q2=joint_2,q3=joint_3,q4=joint_4,q5=joint_5,q6=joint_6 --deviation target-minus-measured"
