@@ -770,24 +770,9 @@ fn compact_robtarget(src: &[u8], open: usize) -> Option<(usize, RtValues)> {
         let len = part.len();
         for (k, slot) in part.iter_mut().enumerate() {
             let start = i;
-            let negative = match src.get(i) {
-                Some(b'-') => {
-                    i += 1;
-                    true
-                }
-                Some(b'+') => {
-                    i += 1;
-                    false
-                }
-                _ => false,
-            };
+            let negative = super::lexer::sign_at(src, &mut i);
             let digits = i;
-            let starts_number = match src.get(i) {
-                Some(c) if c.is_ascii_digit() => true,
-                Some(b'.') => src.get(i + 1).is_some_and(u8::is_ascii_digit),
-                _ => false,
-            };
-            if !starts_number {
+            if !super::lexer::starts_number_at(src, i) {
                 return None;
             }
             let (end, value) = super::lexer::number_at(src, digits);
@@ -851,15 +836,8 @@ fn compact_number_spans(src: &[u8], span: Span, count: usize) -> Option<[Span; 1
                 return None;
             }
             let start = i;
-            if matches!(b.get(i), Some(b'-' | b'+')) {
-                i += 1;
-            }
-            let starts_number = match b.get(i) {
-                Some(c) if c.is_ascii_digit() => true,
-                Some(b'.') => b.get(i + 1).is_some_and(u8::is_ascii_digit),
-                _ => false,
-            };
-            if !starts_number {
+            super::lexer::sign_at(b, &mut i);
+            if !super::lexer::starts_number_at(b, i) {
                 return None;
             }
             i = super::lexer::number_end(b, i);

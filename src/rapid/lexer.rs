@@ -513,17 +513,7 @@ fn exact_small_number(t: &[u8]) -> Option<f64> {
     let mut exp = 0i32;
     if i < t.len() && (t[i] == b'e' || t[i] == b'E') {
         i += 1;
-        let negative = match t.get(i) {
-            Some(b'-') => {
-                i += 1;
-                true
-            }
-            Some(b'+') => {
-                i += 1;
-                false
-            }
-            _ => false,
-        };
+        let negative = sign_at(t, &mut i);
         let start = i;
         while i < t.len() && t[i].is_ascii_digit() {
             exp = exp * 10 + i32::from(t[i] - b'0');
@@ -644,6 +634,30 @@ impl LineIndex {
             end += 1;
         }
         Span::new(start, end)
+    }
+}
+
+/// Steps `i` over a `-` or `+` at `src[i]`, if there is one; true for `-`.
+pub(crate) fn sign_at(src: &[u8], i: &mut usize) -> bool {
+    match src.get(*i) {
+        Some(b'-') => {
+            *i += 1;
+            true
+        }
+        Some(b'+') => {
+            *i += 1;
+            false
+        }
+        _ => false,
+    }
+}
+
+/// A number literal starts at `src[i]`: a digit, or `.` and a digit.
+pub(crate) fn starts_number_at(src: &[u8], i: usize) -> bool {
+    match src.get(i) {
+        Some(c) if c.is_ascii_digit() => true,
+        Some(b'.') => src.get(i + 1).is_some_and(u8::is_ascii_digit),
+        _ => false,
     }
 }
 
