@@ -259,13 +259,7 @@ pub fn parse_bytes_with(
     file: &str,
     opts: &ImportOptions,
 ) -> Result<Measurements, MeasurementError> {
-    let text = String::from_utf8(bytes).map_err(|e| MeasurementError {
-        file: file.to_string(),
-        line: 0,
-        column: None,
-        message: format!("not UTF-8/ASCII text ({e}); save the export as UTF-8 CSV"),
-    })?;
-    parse_with(&text, file, opts)
+    parse_slice_with(&bytes, file, opts)
 }
 
 /// [`parse_bytes_with`] on borrowed bytes (the same checks and messages).

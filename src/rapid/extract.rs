@@ -750,6 +750,34 @@ fn plain_robtarget(s: &Stream, open: usize) -> Option<(Span, RtValues)> {
 /// lexer ends it ([`super::lexer::number_end`]), followed by `,` or `]`. `None` for any other
 /// text.
 fn compact_robtarget(src: &[u8], open: usize) -> Option<(usize, RtValues)> {
+    let mut v: RtValues = Default::default();
+    let end = walk_compact_robtarget(src, open, 17, |k, start, negative, digits| {
+        let (end, value) = super::lexer::number_at(src, digits);
+        let value = value?;
+        let slot = match k {
+            0..3 => &mut v.0[k],
+            3..7 => &mut v.1[k - 3],
+            7..11 => &mut v.2[k - 7],
+            _ => &mut v.3[k - 11],
+        };
+        *slot = Num::new(if negative { -value } else { value }, Span::new(start, end))?;
+        Some(end)
+    })?;
+    Some((end, v))
+}
+
+/// Walks a robtarget literal written without trivia (`[[1,-2,3],[…`) from its `[` at `open`
+/// in `src`: for the `k`-th number (0..17, from its sign at `start`, `negative` for a `-`, its
+/// digits at `digits`)
+/// `number` returns where it ends (`None`: not such a literal). Returns the index after the
+/// closing `]`, or — when `stop_after` < 17 — the end of number `stop_after − 1`, the rest
+/// unread. `None` for any other text (a space, a comment, another shape).
+fn walk_compact_robtarget(
+    src: &[u8],
+    open: usize,
+    stop_after: usize,
+    mut number: impl FnMut(usize, usize, bool, usize) -> Option<usize>,
+) -> Option<usize> {
     let mut i = open;
     let expect = |i: &mut usize, c: u8| {
         let ok = src.get(*i) == Some(&c);
@@ -759,32 +787,31 @@ fn compact_robtarget(src: &[u8], open: usize) -> Option<(usize, RtValues)> {
     if !expect(&mut i, b'[') {
         return None;
     }
-    let mut v: RtValues = Default::default();
-    for (g, part) in [&mut v.0[..], &mut v.1[..], &mut v.2[..], &mut v.3[..]]
-        .into_iter()
-        .enumerate()
-    {
+    let mut k = 0;
+    for (g, len) in [3usize, 4, 4, 6].into_iter().enumerate() {
         if (g > 0 && !expect(&mut i, b',')) || !expect(&mut i, b'[') {
             return None;
         }
-        let len = part.len();
-        for (k, slot) in part.iter_mut().enumerate() {
+        for n in 0..len {
+            if n > 0 && !expect(&mut i, b',') {
+                return None;
+            }
             let start = i;
             let negative = super::lexer::sign_at(src, &mut i);
-            let digits = i;
             if !super::lexer::starts_number_at(src, i) {
                 return None;
             }
-            let (end, value) = super::lexer::number_at(src, digits);
-            i = end;
-            let value = value?;
-            *slot = Num::new(if negative { -value } else { value }, Span::new(start, i))?;
-            if !expect(&mut i, if k + 1 < len { b',' } else { b']' }) {
-                return None;
+            i = number(k, start, negative, i)?;
+            k += 1;
+            if k == stop_after && stop_after < 17 {
+                return Some(i);
             }
         }
+        if !expect(&mut i, b']') {
+            return None;
+        }
     }
-    expect(&mut i, b']').then_some((i, v))
+    expect(&mut i, b']').then_some(i)
 }
 
 /// The spans of the 17 numbers of the robtarget literal at `span` of `src` (its `[` starts a
@@ -816,42 +843,13 @@ pub(crate) fn first_number_spans(src: &[u8], span: Span, count: usize) -> Option
 /// ([`super::lexer::number_end`]).
 fn compact_number_spans(src: &[u8], span: Span, count: usize) -> Option<[Span; 17]> {
     let b = &src[..span.end];
-    let mut i = span.start;
-    let expect = |i: &mut usize, c: u8| {
-        let ok = b.get(*i) == Some(&c);
-        *i += 1;
-        ok
-    };
-    if !expect(&mut i, b'[') {
-        return None;
-    }
     let mut out = [Span::default(); 17];
-    let mut at = 0;
-    for (g, len) in [3usize, 4, 4, 6].into_iter().enumerate() {
-        if (g > 0 && !expect(&mut i, b',')) || !expect(&mut i, b'[') {
-            return None;
-        }
-        for k in 0..len {
-            if k > 0 && !expect(&mut i, b',') {
-                return None;
-            }
-            let start = i;
-            super::lexer::sign_at(b, &mut i);
-            if !super::lexer::starts_number_at(b, i) {
-                return None;
-            }
-            i = super::lexer::number_end(b, i);
-            out[at] = Span::new(start, i);
-            at += 1;
-            if at == count && count < 17 {
-                return Some(out);
-            }
-        }
-        if !expect(&mut i, b']') {
-            return None;
-        }
-    }
-    (expect(&mut i, b']') && i == span.end).then_some(out)
+    let end = walk_compact_robtarget(b, span.start, count, |k, start, _, digits| {
+        let end = super::lexer::number_end(b, digits);
+        out[k] = Span::new(start, end);
+        Some(end)
+    })?;
+    (count < 17 || end == span.end).then_some(out)
 }
 
 /// [`robtarget_number_spans`] read from the literal's significant tokens.
