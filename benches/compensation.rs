@@ -217,7 +217,7 @@ fn run(dir: &std::path::Path, n: usize, tilt: f64, comp: &Compensator, unc: &Unc
         "parallel result equals the serial one"
     );
     let t2 = Instant::now();
-    let bytes = prog.rewrite(&report.edits).unwrap();
+    let bytes = prog.rewrite_lists(&report.edits).unwrap();
     rapidfix::fsutil::write_atomic(&dir.join("big.compensated.mod"), &bytes).unwrap();
     let t_write = t2.elapsed().as_secs_f64();
     let ok = report

@@ -3,7 +3,9 @@
 //! Inputs: the largest corpus file (if shared/ is found) and a generated
 //! module with 100,000 named robtargets used by MoveL. For each: best of N
 //! runs of `parse` (lex, parse, extract) and of `set_pose_edits` for every
-//! target (collected as `compensate` collects them) + `rewrite`, in MB/s (median
+//! target (collected as `compensate` collects them: `rapid::collect_edits`, the path of
+//! `compensation::program::compensate_program_on`, on the rayon pool's threads when it has
+//! more than one, `RAYON_NUM_THREADS=1` for one) + `rewrite_lists`, in MB/s (median
 //! of the runs), plus bytes allocated per input byte and the peak of live heap
 //! bytes (a counting global allocator, over parse + edits + rewrite; also the
 //! peak while parsing, the parsed program and the peak until the edits are made)
@@ -117,24 +119,18 @@ fn bench(name: &str, bytes: &[u8], runs: usize) {
         targets = program.robtargets().len();
         let t1 = Instant::now();
         // As `compensation::program::compensate_program` collects them: each target's edits
-        // (a vector of their size), then all moved into one vector of the total size.
-        let per_target: Vec<Vec<rapid::Edit>> = program
-            .robtargets()
-            .iter()
-            .map(|t| {
+        // pushed into the list of its run of targets (`rapid::collect_edits`), on the pool's
+        // threads when it has more than one (RAYON_NUM_THREADS=1: in turn on this thread).
+        let mut slots = vec![(); targets];
+        let on_threads = rayon::current_num_threads() > 1;
+        let edits =
+            rapid::collect_edits(program.robtargets(), &mut slots, on_threads, |t, _, out| {
                 let tr = t.trans_values().map(|v| v + 0.001);
-                program
-                    .set_pose_edits(t, tr, [0.5, 0.5, 0.5, 0.5], None)
-                    .unwrap_or_default()
-            })
-            .collect();
-        let mut edits = Vec::with_capacity(per_target.iter().map(Vec::len).sum());
-        for e in per_target {
-            edits.extend(e);
-        }
+                let _ = program.set_pose_edits_into(t, tr, [0.5, 0.5, 0.5, 0.5], None, out);
+            });
         edits_peak_per_byte =
             (PEAK.load(Ordering::Relaxed) - base + bytes.len()) as f64 / bytes.len() as f64;
-        let out = program.rewrite(&edits).expect("rewrite");
+        let out = program.rewrite_lists(&edits).expect("rewrite");
         let rewrite = t1.elapsed().as_secs_f64();
         // Everything from the parser's copy of the input to the rewritten bytes.
         alloc_per_byte = (ALLOCATED.load(Ordering::Relaxed) - before) as f64 / bytes.len() as f64;
@@ -157,7 +153,8 @@ fn bench(name: &str, bytes: &[u8], runs: usize) {
         .map(|t| t.0 + t.1)
         .fold(f64::INFINITY, f64::min);
     println!(
-        "{name}: {mb:.2} MB, {targets} robtargets | median of {runs}: parse {:.1} ms = {:.0} MB/s | edits+rewrite {:.1} ms = {:.0} MB/s | parse+rewrite {:.0} MB/s (best {:.0} MB/s) | allocated {:.1} B per input byte ({:.1} allocations per KiB) | peak heap {:.2}× the input (its copy included; {:.2}× while parsing, the parsed program {:.2}×, {:.2}× until the edits are made)",
+        "{name}: {mb:.2} MB, {targets} robtargets, {} thread(s) | median of {runs}: parse {:.1} ms = {:.0} MB/s | edits+rewrite {:.1} ms = {:.0} MB/s | parse+rewrite {:.0} MB/s (best {:.0} MB/s) | allocated {:.1} B per input byte ({:.1} allocations per KiB) | peak heap {:.2}× the input (its copy included; {:.2}× while parsing, the parsed program {:.2}×, {:.2}× until the edits are made)",
+        rayon::current_num_threads(),
         parse * 1e3,
         mb / parse,
         rewrite * 1e3,

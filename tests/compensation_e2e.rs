@@ -123,7 +123,7 @@ fn compensated_programs_land_on_target_on_the_true_robot() {
                     .iter()
                     .find(|t| t.status != Status::Compensated)
             );
-            let out = rapid::parse(name, prog.rewrite(&report.edits).unwrap()).unwrap();
+            let out = rapid::parse(name, prog.rewrite_lists(&report.edits).unwrap()).unwrap();
             let after = landing(&prog, &out, &truth);
             let before = landing(&prog, &prog, &truth);
             if name == "arc_welding.mod" {

@@ -1,7 +1,9 @@
 //! `compensate_program` on odd and hostile robtargets: confdata, quaternion norms, tooldata;
 //! and a quadrant change that must be written and verified with the recomputed confdata.
 
-use rapidfix::compensation::program::{ProgramOptions, Status, TargetReport, compensate_program};
+use rapidfix::compensation::program::{
+    ProgramOptions, Status, TargetReport, compensate_program, compensate_program_on,
+};
 use rapidfix::compensation::{CompensationOptions, Compensator, ProgramFrame};
 use rapidfix::ik::ConfData;
 use rapidfix::kinematics::Pose;
@@ -26,7 +28,7 @@ fn module(decls: &str, moves: &str) -> String {
 fn run(src: &str) -> (rapid::Program, Vec<TargetReport>, Vec<rapid::Edit>) {
     let prog = rapid::parse("m.mod", src.as_bytes().to_vec()).unwrap();
     let report = compensate_program(&prog, &[], &compensator(), None, &ProgramOptions::default());
-    (prog, report.targets, report.edits)
+    (prog, report.targets, report.edits.into_vec())
 }
 
 fn one(target: &str, tool_decl: &str, tool: &str) -> TargetReport {
@@ -245,4 +247,59 @@ fn an_undeclared_tool_is_named_as_each_move_spells_it_whatever_the_threads() {
             }
         }
     }
+}
+
+#[test]
+fn the_report_and_the_module_are_the_same_on_one_and_two_threads() {
+    // More targets than one list of edits holds, every fifth on an undeclared tool (fails
+    // without edits), the rest compensated: the edits are collected per run of targets.
+    let mut decls = String::from(
+        "PERS tooldata tGrip:=[TRUE,[[0,0,100],[1,0,0,0]],[1,[0,0,50],[1,0,0,0],0,0,0]];\n",
+    );
+    let mut moves = String::new();
+    let n = 2 * rapid::EDIT_CHUNK_ITEMS + 300;
+    for i in 0..n {
+        decls.push_str(&format!(
+            "CONST robtarget p{i}:=[[{:.3},{},{}],[0,0,1,0],[0,0,0,0],{EAX}];\n",
+            400.0 + (i % 97) as f64 * 1.5,
+            (i % 41) as f64 - 20.0,
+            550 + i % 60
+        ));
+        let tool = if i % 5 == 4 { "tMissing" } else { "tGrip" };
+        moves.push_str(&format!("MoveL p{i}, v100, fine, {tool};\n"));
+    }
+    let prog = rapid::parse("m.mod", module(&decls, &moves).into_bytes()).unwrap();
+    let comp = compensator();
+    let opts = ProgramOptions::default();
+    let one = rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build()
+        .unwrap();
+    let two = rayon::ThreadPoolBuilder::new()
+        .num_threads(2)
+        .build()
+        .unwrap();
+    let a = one.install(|| compensate_program(&prog, &[], &comp, None, &opts));
+    let b = two.install(|| compensate_program(&prog, &[], &comp, None, &opts));
+    let c = two.install(|| compensate_program_on(&prog, &[], &comp, None, &opts, false));
+    let compensated = a
+        .targets
+        .iter()
+        .filter(|t| t.status == Status::Compensated)
+        .count();
+    assert_eq!(compensated, n - n / 5, "{:?}", a.summary().failed);
+    // Each compensated target moves by more than the written precision: 3 to 7 edits each.
+    assert!(a.edits.len() >= 3 * compensated, "{}", a.edits.len());
+    assert!(a.edits.chunks().len() >= 2);
+    let json = |r: &rapidfix::compensation::program::ProgramReport| {
+        serde_json::to_string(&r.targets).unwrap()
+    };
+    assert_eq!(json(&a), json(&b));
+    assert_eq!(json(&a), json(&c));
+    assert_eq!(a.edits, b.edits);
+    assert_eq!(a.edits, c.edits);
+    let bytes = prog.rewrite_lists(&a.edits).unwrap();
+    assert_ne!(bytes, prog.source());
+    assert_eq!(two.install(|| prog.rewrite_lists(&b.edits)).unwrap(), bytes);
+    assert_eq!(prog.rewrite(&c.edits.clone().into_vec()).unwrap(), bytes);
 }

@@ -246,7 +246,7 @@ pub fn written_module(
     report: &ProgramReport,
     mark: Option<(&[u8], &str)>,
 ) -> Result<Vec<u8>, RapidError> {
-    let mut bytes = program.rewrite(&report.edits)?;
+    let mut bytes = program.rewrite_lists(&report.edits)?;
     if let Some((calibration, name)) = mark
         && bytes != program.source()
     {
@@ -535,7 +535,7 @@ pub fn compensate_tree(
                         None => Ok(Changed::Bytes(bytes)),
                     });
             }
-            report.edits = Vec::new();
+            report.edits = rapid::Edits::new();
             report.targets.retain(|t| {
                 t.status == Status::Failed || !t.warnings.is_empty() || t.deflection_mm.is_some()
             });

@@ -19,7 +19,7 @@ use super::{Compensated, Compensator, PoseError, ToolSpec, describe_singularity}
 use crate::compliance::Payload;
 use crate::ik::{ConfData, IkError, SingularityThresholds};
 use crate::kinematics::Pose;
-use crate::rapid::{self, Edit, Program, RobTarget, normalize_quaternion};
+use crate::rapid::{self, Edit, Edits, Program, RobTarget, normalize_quaternion};
 use crate::stats::ErrorStats;
 use nalgebra::Vector3;
 use rayon::prelude::*;
@@ -216,9 +216,10 @@ pub struct ProgramReport {
     pub jointtargets: usize,
     /// Program-wide warnings (PDispOn …).
     pub warnings: Vec<String>,
-    /// The edits that produce the corrected module (failed targets have none).
+    /// The edits that produce the corrected module (failed targets have none), in source
+    /// order, in the lists they were collected in ([`rapid::collect_edits`]).
     #[serde(skip)]
-    pub edits: Vec<Edit>,
+    pub edits: Edits,
 }
 
 /// Counts and error statistics of a report.
@@ -628,34 +629,33 @@ pub fn compensate_program_on(
                 )
             })
             .collect(),
-        edits: Vec::new(),
+        edits: Edits::new(),
     };
     let loaded = payload_compensators(program, &frames, comp, opts, &mut report.warnings);
-    let one =
-        |target| compensate_target(program, &frames, target, comp, &loaded, uncertainty, opts);
     let targets = program.robtargets();
-    if !on_threads {
-        // One thread: each target's edits go straight into the module's list, and their
-        // vector is freed for the next target (kept until the end, the 100,000 small vectors
-        // of a large module were as many fresh pages as the list itself).
-        report.targets = Vec::with_capacity(targets.len());
-        for target in targets {
-            let (r, e) = one(target);
-            report.targets.push(r);
-            report.edits.extend(e);
-        }
-        return report;
-    }
-    // Targets are independent: compensate them in parallel (rayon's pool; `--jobs` sizes it),
-    // collected in source order so the output does not depend on the number of threads.
-    let (targets, edits): (Vec<TargetReport>, Vec<Vec<Edit>>) = targets.par_iter().map(one).unzip();
-    // Moved once into vectors of their final size (no growth by doubling: on a large module
-    // that was two copies of the edits at the peak).
-    report.targets = targets;
-    report.edits = Vec::with_capacity(edits.iter().map(Vec::len).sum());
-    for e in edits {
-        report.edits.extend(e);
-    }
+    // Each report starts blank in its final place; the targets' edits go straight into the
+    // list of their run of targets (no vector per target, no copy into one list: on a large
+    // module the edits exist once). Targets are independent: on threads they are compensated
+    // in parallel (rayon's pool; `--jobs` sizes it), in source order either way, so the report
+    // does not depend on the number of threads.
+    report.targets = if on_threads {
+        targets.par_iter().map(TargetReport::blank).collect()
+    } else {
+        targets.iter().map(TargetReport::blank).collect()
+    };
+    report.edits = rapid::collect_edits(targets, &mut report.targets, on_threads, |t, r, out| {
+        compensate_target(
+            program,
+            &frames,
+            t,
+            comp,
+            &loaded,
+            uncertainty,
+            opts,
+            r,
+            out,
+        )
+    });
     report
 }
 
@@ -723,15 +723,18 @@ pub(crate) struct Resolved {
     pub(crate) conf: ConfData,
 }
 
-/// What is written for a target, and the values the controller will hold.
+/// What is written for a target (its edits are pushed to the module's list), and the values
+/// the controller will hold.
 struct Written {
-    edits: Vec<Edit>,
     /// The confdata written (the programmed one when it still fits).
     conf: ConfData,
     /// The written pose in the program frame, as read back in single precision.
     pose: Pose,
 }
 
+/// Compensates `target` into its blank report `r`, its edits appended to `out` (none when it
+/// is not compensated).
+#[allow(clippy::too_many_arguments)]
 fn compensate_target(
     program: &Program,
     frames: &Frames<'_>,
@@ -740,29 +743,31 @@ fn compensate_target(
     loaded: &std::collections::BTreeMap<String, Compensator>,
     uncertainty: Option<&Uncertainty>,
     opts: &ProgramOptions,
-) -> (TargetReport, Vec<Edit>) {
-    let mut r = TargetReport::blank(target);
+    r: &mut TargetReport,
+    out: &mut Vec<Edit>,
+) {
+    let first_edit = out.len();
     r.warnings = target
         .changes
         .iter()
         .filter(|c| !matches!(c, rapid::RuntimeChange::Offset { .. }))
         .map(|c| format!("modified at run time ({c}): compensated as declared"))
         .collect();
-    let result = resolve(target, frames, comp, opts, &mut r).and_then(|resolved| {
+    let result = resolve(target, frames, comp, opts, r).and_then(|resolved| {
         // The real robot carries the tool's payload (compliance only).
         let comp = r
             .tool
             .as_ref()
             .and_then(|t| loaded.get(&t.to_ascii_lowercase()))
             .unwrap_or(comp);
-        let res = redefine(comp, &resolved, opts, &mut r)?;
+        let res = redefine(comp, &resolved, opts, r)?;
         if comp.compliance().is_some() {
             let d = comp.deflection_mm(&res.joints, &resolved.spec);
             r.deflection_mm = Some(d);
             r.deflection_share =
                 (res.before.position_mm > 1e-9).then(|| d / res.before.position_mm);
         }
-        let written = write(program, target, comp, &resolved, &res, &mut r)?;
+        let written = write(program, target, comp, &resolved, &res, r, out)?;
         verify(
             comp,
             target,
@@ -771,19 +776,16 @@ fn compensate_target(
             &written,
             uncertainty,
             opts,
-            &mut r,
-        )?;
-        Ok(written.edits)
+            r,
+        )
     });
     match result {
-        Ok(edits) => {
-            r.status = Status::Compensated;
-            (r, edits)
-        }
+        Ok(()) => r.status = Status::Compensated,
         Err((status, reason)) => {
+            // A target that fails after its edits were made keeps its text.
+            out.truncate(first_edit);
             r.status = status;
             r.reason = Some(reason);
-            (r, Vec::new())
         }
     }
 }
@@ -971,6 +973,7 @@ fn write(
     t: &Resolved,
     res: &Compensated,
     r: &mut TargetReport,
+    out: &mut Vec<Edit>,
 ) -> Result<Written, Outcome> {
     let fail = |e: String| (Status::Failed, e);
     let in_obj_c = t.wobj.inverse().compose(&res.pose);
@@ -985,8 +988,8 @@ fn write(
         conf_change_warning(comp, t, res, r);
     }
     let robconf = (!keep).then_some([conf.cf1, conf.cf4, conf.cf6, conf.cfx]);
-    let (edits, read_back) = program
-        .set_pose_edits_read_back(target, new_t, new_q, robconf)
+    let read_back = program
+        .set_pose_edits_into(target, new_t, new_q, robconf, out)
         .map_err(|e| fail(e.to_string()))?;
     // The written numbers as the controller will hold them: the text of the edits (or the
     // untouched original), read back, then rounded to single precision as it stores `num`.
@@ -1010,7 +1013,6 @@ fn write(
         written_q,
     ));
     Ok(Written {
-        edits,
         conf: written_conf,
         pose,
     })

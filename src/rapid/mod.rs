@@ -44,7 +44,10 @@ pub use model::{
     QUATERNION_NORM_TOLERANCE, RobTarget, RuntimeChange, Scope, Storage, TargetRole, ToolData,
     Usage, Warning, WobjData,
 };
-pub use rewrite::{Edit, apply_edits, format_position, format_quaternion, normalize_quaternion};
+pub use rewrite::{
+    EDIT_CHUNK_ITEMS, Edit, Edits, apply_edit_lists, apply_edits, collect_edits, format_position,
+    format_quaternion, normalize_quaternion,
+};
 
 /// A xorshift64 stream for the randomised unit tests of the RAPID layer (deterministic, seeded).
 #[cfg(test)]

@@ -67,7 +67,7 @@ impl Edit {
 const INLINE_TEXT: usize = 14;
 
 /// The text of an [`Edit`]: short texts (the numbers of a compensated target, 7 to 11 per
-/// target) inline, so an edit is 24 bytes and no allocation; longer ones on the heap (boxed
+/// target) inline (right-aligned, zeros before), so an edit is 24 bytes and no allocation; longer ones on the heap (boxed
 /// twice so that the rare case does not make every edit larger).
 #[derive(Clone, PartialEq, Eq)]
 enum EditText {
@@ -83,7 +83,9 @@ impl EditText {
     /// The bytes of the text (no UTF-8 check: what [`apply_edits`] copies).
     fn as_bytes(&self) -> &[u8] {
         match self {
-            EditText::Inline { len, bytes } => &bytes[..usize::from(*len)],
+            EditText::Inline { len, bytes } => {
+                &bytes[INLINE_TEXT.saturating_sub(usize::from(*len))..]
+            }
             EditText::Heap(s) => s.as_bytes(),
         }
     }
@@ -93,19 +95,36 @@ impl EditText {
         match u8::try_from(text.len()) {
             Ok(len) if text.len() <= INLINE_TEXT && text.is_ascii() => {
                 let mut bytes = [0; INLINE_TEXT];
-                bytes[..text.len()].copy_from_slice(text);
+                bytes[INLINE_TEXT - text.len()..].copy_from_slice(text);
                 EditText::Inline { len, bytes }
             }
             _ => EditText::from(String::from_utf8_lossy(text).as_ref()),
         }
     }
 
+    /// The text `buf[from..]` of ASCII digits, sign and point (what [`fixed_by_integers`]
+    /// writes, zeros before it): inline without a check when it fits.
+    #[inline]
+    fn from_ascii_tail(buf: &[u8; 32], from: usize) -> EditText {
+        let len = buf.len().saturating_sub(from);
+        if len <= INLINE_TEXT {
+            // The text is right-aligned in both, and `buf` is zero before it: one copy of
+            // fixed size.
+            let mut bytes = [0; INLINE_TEXT];
+            bytes.copy_from_slice(&buf[buf.len() - INLINE_TEXT..]);
+            EditText::Inline {
+                len: len as u8,
+                bytes,
+            }
+        } else {
+            EditText::from_ascii(&buf[from.min(buf.len())..])
+        }
+    }
+
     fn as_str(&self) -> &str {
         match self {
             // Always the bytes of a whole `&str` (see `From`): valid UTF-8.
-            EditText::Inline { len, bytes } => {
-                std::str::from_utf8(&bytes[..usize::from(*len)]).unwrap_or_default()
-            }
+            EditText::Inline { .. } => std::str::from_utf8(self.as_bytes()).unwrap_or_default(),
             EditText::Heap(s) => s.as_str(),
         }
     }
@@ -116,7 +135,7 @@ impl From<&str> for EditText {
         match u8::try_from(s.len()) {
             Ok(len) if s.len() <= INLINE_TEXT => {
                 let mut bytes = [0; INLINE_TEXT];
-                bytes[..s.len()].copy_from_slice(s.as_bytes());
+                bytes[INLINE_TEXT - s.len()..].copy_from_slice(s.as_bytes());
                 EditText::Inline { len, bytes }
             }
             _ => EditText::Heap(Box::new(s.to_string())),
@@ -130,6 +149,128 @@ impl std::fmt::Debug for EditText {
     }
 }
 
+/// The edits of one program in source order, kept as the consecutive lists they were collected
+/// in ([`collect_edits`]: one list per run of [`EDIT_CHUNK_ITEMS`] targets). No per-target
+/// vectors, and never a copy of them all into one list: on a large module the edits are about
+/// as large as the source, and they exist once. Two `Edits` are equal when they hold the same
+/// edits in the same order, however they are chunked.
+#[derive(Debug, Clone, Default)]
+pub struct Edits {
+    chunks: Vec<Vec<Edit>>,
+    len: usize,
+}
+
+impl Edits {
+    /// No edits.
+    pub fn new() -> Edits {
+        Edits::default()
+    }
+
+    /// Appends `chunk` (its edits follow the ones already held; an empty one is dropped).
+    pub fn push_chunk(&mut self, chunk: Vec<Edit>) {
+        if !chunk.is_empty() {
+            self.len += chunk.len();
+            self.chunks.push(chunk);
+        }
+    }
+
+    /// Number of edits.
+    pub fn len(&self) -> usize {
+        self.len
+    }
+
+    /// True when there are no edits.
+    pub fn is_empty(&self) -> bool {
+        self.len == 0
+    }
+
+    /// The edits in order.
+    pub fn iter(&self) -> impl Iterator<Item = &Edit> + Clone {
+        self.chunks.iter().flatten()
+    }
+
+    /// The lists the edits are kept in, in order (none empty).
+    pub fn chunks(&self) -> &[Vec<Edit>] {
+        &self.chunks
+    }
+
+    /// All edits in one vector.
+    pub fn into_vec(self) -> Vec<Edit> {
+        match <[Vec<Edit>; 1]>::try_from(self.chunks) {
+            Ok([one]) => one,
+            Err(chunks) => chunks.concat(),
+        }
+    }
+}
+
+impl PartialEq for Edits {
+    fn eq(&self, other: &Edits) -> bool {
+        self.len == other.len && self.iter().eq(other.iter())
+    }
+}
+
+impl Eq for Edits {}
+
+impl From<Vec<Edit>> for Edits {
+    fn from(edits: Vec<Edit>) -> Edits {
+        let mut out = Edits::new();
+        out.push_chunk(edits);
+        out
+    }
+}
+
+/// Most items (targets) whose edits [`collect_edits`] keeps in one list: on a large module a
+/// list is about 170 KiB. On threads a module of fewer than 8 × this per thread has shorter
+/// lists (at least 64 items), so that it still spreads over the threads.
+pub const EDIT_CHUNK_ITEMS: usize = 1024;
+
+/// Edits most targets get ([`Program::set_pose_edits`] without a new `robconf`): what
+/// [`collect_edits`] reserves per item.
+const EDITS_PER_ITEM: usize = 7;
+
+/// Runs `make(item, result, edits)` for every item with its result slot, in turn
+/// (`on_threads == false`) or on the current rayon pool, each pushing the item's edits to the
+/// list it is given; the edits of consecutive runs of (at most) [`EDIT_CHUNK_ITEMS`] items
+/// share a list, reserved for 7 edits an item and trimmed when done. The lists, in item order,
+/// are the result: the same edits in the same order on any number of threads. `results` pairs with
+/// `items` (extra slots on either side are not visited).
+pub fn collect_edits<T, R, F>(items: &[T], results: &mut [R], on_threads: bool, make: F) -> Edits
+where
+    T: Sync,
+    R: Send,
+    F: Fn(&T, &mut R, &mut Vec<Edit>) + Sync,
+{
+    let chunk = |(items, results): (&[T], &mut [R])| {
+        let mut out = Vec::with_capacity(EDITS_PER_ITEM * items.len());
+        for (item, result) in items.iter().zip(results) {
+            make(item, result, &mut out);
+        }
+        out.shrink_to_fit();
+        out
+    };
+    let lists: Vec<Vec<Edit>> = if on_threads {
+        use rayon::prelude::*;
+        let per_list =
+            (items.len() / (8 * rayon::current_num_threads())).clamp(64, EDIT_CHUNK_ITEMS);
+        items
+            .par_chunks(per_list)
+            .zip(results.par_chunks_mut(per_list))
+            .map(chunk)
+            .collect()
+    } else {
+        items
+            .chunks(EDIT_CHUNK_ITEMS)
+            .zip(results.chunks_mut(EDIT_CHUNK_ITEMS))
+            .map(chunk)
+            .collect()
+    };
+    let mut edits = Edits::new();
+    for list in lists {
+        edits.push_chunk(list);
+    }
+    edits
+}
+
 /// Applies `edits` to `src` in one pass. Edits may come in any order; they
 /// must lie inside `src` and must not overlap (two empty insertions at the
 /// same offset are also rejected).
@@ -137,11 +278,120 @@ pub fn apply_edits(src: &[u8], edits: &[Edit]) -> Result<Vec<u8>, RapidError> {
     let key = |e: &Edit| (e.start, e.end);
     // Edits of the targets in source order come sorted: then no sorted copy is made.
     if edits.is_sorted_by_key(key) {
+        if on_threads(src) {
+            return apply_sorted_on_threads(src, edits.chunks(REWRITE_PIECE_EDITS).collect());
+        }
         return apply_sorted(src, edits.iter());
     }
     let mut sorted: Vec<&Edit> = edits.iter().collect();
     sorted.sort_by_key(|e| key(e));
     apply_sorted(src, sorted.into_iter())
+}
+
+/// [`apply_edits`] of edits kept in lists ([`Edits`]).
+pub fn apply_edit_lists(src: &[u8], edits: &Edits) -> Result<Vec<u8>, RapidError> {
+    let key = |e: &Edit| (e.start, e.end);
+    if edits.iter().is_sorted_by_key(key) {
+        if on_threads(src) {
+            let pieces = edits
+                .chunks()
+                .iter()
+                .flat_map(|list| list.chunks(REWRITE_PIECE_EDITS))
+                .collect();
+            return apply_sorted_on_threads(src, pieces);
+        }
+        return apply_sorted(src, edits.iter());
+    }
+    let mut sorted: Vec<&Edit> = edits.iter().collect();
+    sorted.sort_by_key(|e| key(e));
+    apply_sorted(src, sorted.into_iter())
+}
+
+/// Sources from this size on are rewritten on the rayon pool when it has more than one thread
+/// ([`apply_sorted_on_threads`]); below, one pass on the calling thread.
+const PARALLEL_REWRITE_BYTES: usize = 1 << 20;
+
+/// Most edits in one piece of a parallel rewrite.
+const REWRITE_PIECE_EDITS: usize = 8192;
+
+/// A rewrite of `src` is done in pieces on the rayon pool.
+fn on_threads(src: &[u8]) -> bool {
+    src.len() >= PARALLEL_REWRITE_BYTES && rayon::current_num_threads() > 1
+}
+
+/// The edit `e` lies in `src` and after `prev` (the checks of [`apply_sorted`], in the same
+/// order, with the same errors).
+fn check_next(src: &[u8], e: &Edit, prev: Option<Span>) -> Result<Span, RapidError> {
+    let span = e.span();
+    if span.start > span.end || span.end > src.len() {
+        return Err(RapidError::EditOutOfBounds {
+            span,
+            len: src.len(),
+        });
+    }
+    if let Some(p) = prev
+        && (span.start < p.end || (span.start == p.start && span.start == p.end))
+    {
+        return Err(RapidError::OverlappingEdits {
+            first: p,
+            second: span,
+        });
+    }
+    Ok(span)
+}
+
+/// [`apply_sorted`] of the consecutive `pieces` of the sorted edits on the rayon pool: all
+/// edits checked in order first (the same error as in one pass), each piece's output length
+/// computed, and the pieces written side by side into disjoint parts of the output, each
+/// from the end of the previous piece's last edit (byte 0 for the first) to the end of its
+/// own last edit (the end of `src` for the last piece). The same bytes as [`apply_sorted`].
+fn apply_sorted_on_threads(src: &[u8], pieces: Vec<&[Edit]>) -> Result<Vec<u8>, RapidError> {
+    use rayon::prelude::*;
+    let mut prev: Option<Span> = None;
+    // (first source byte, one past the last, output length) of each piece.
+    let mut parts = Vec::with_capacity(pieces.len());
+    let mut from = 0;
+    for (k, piece) in pieces.iter().enumerate() {
+        let (mut added, mut removed) = (0usize, 0usize);
+        for e in piece.iter() {
+            let span = check_next(src, e, prev)?;
+            added += e.text.as_bytes().len();
+            removed += span.end - span.start;
+            prev = Some(span);
+        }
+        let to = match prev {
+            Some(p) if k + 1 < pieces.len() => p.end,
+            _ => src.len(),
+        };
+        // The piece's spans lie in `from..to` without overlapping: `removed <= to - from`.
+        parts.push((from, to, (to - from + added).saturating_sub(removed)));
+        from = to;
+    }
+    if parts.is_empty() {
+        return Ok(src.to_vec());
+    }
+    let mut out = vec![0u8; parts.iter().map(|p| p.2).sum()];
+    let mut slots = Vec::with_capacity(parts.len());
+    let mut rest = out.as_mut_slice();
+    for (&(from, to, len), piece) in parts.iter().zip(&pieces) {
+        let (slot, tail) = std::mem::take(&mut rest).split_at_mut(len);
+        rest = tail;
+        slots.push((slot, *piece, from, to));
+    }
+    slots.into_par_iter().for_each(|(slot, piece, from, to)| {
+        let (mut at, mut pos) = (0, from);
+        let mut put = |bytes: &[u8]| {
+            slot[at..at + bytes.len()].copy_from_slice(bytes);
+            at += bytes.len();
+        };
+        for e in piece {
+            put(&src[pos..e.start as usize]);
+            put(e.text.as_bytes());
+            pos = e.end as usize;
+        }
+        put(&src[pos..to]);
+    });
+    Ok(out)
 }
 
 /// [`apply_edits`] of edits that come sorted by span.
@@ -160,21 +410,7 @@ fn apply_sorted<'e>(
     let mut pos = 0;
     let mut prev: Option<Span> = None;
     for e in sorted {
-        let span = e.span();
-        if span.start > span.end || span.end > src.len() {
-            return Err(RapidError::EditOutOfBounds {
-                span,
-                len: src.len(),
-            });
-        }
-        if let Some(p) = prev
-            && (span.start < p.end || (span.start == p.start && span.start == p.end))
-        {
-            return Err(RapidError::OverlappingEdits {
-                first: p,
-                second: span,
-            });
-        }
+        let span = check_next(src, e, prev)?;
         out.extend_from_slice(&src[pos..span.start]);
         out.extend_from_slice(e.text.as_bytes());
         pos = span.end;
@@ -222,17 +458,6 @@ const DIGIT_PAIRS: [u8; 200] = {
     t
 };
 
-/// Number of decimal digits of `n` (1 for 0).
-fn decimal_digits(n: u64) -> usize {
-    let mut digits = 1;
-    let mut bound = 10u64;
-    while digits < 20 && n >= bound {
-        digits += 1;
-        bound = bound.saturating_mul(10);
-    }
-    digits
-}
-
 /// Powers of ten up to the most decimals [`fixed_by_integers`] writes.
 const POW10: [u64; 10] = [
     1,
@@ -253,6 +478,7 @@ const POW10: [u64; 10] = [
 /// together with the value the text reads back as. `None` for
 /// `|v| >= 1e15` (exponent notation there), a non-finite `v`, or when the
 /// scaled value reaches 2^53.
+#[inline]
 fn fixed_by_integers(v: f64, decimals: usize) -> Option<(EditText, f64)> {
     let scale = *POW10.get(decimals)?;
     let in_range = v.abs() < 1e15;
@@ -271,7 +497,7 @@ fn fixed_by_integers(v: f64, decimals: usize) -> Option<(EditText, f64)> {
     };
     // |v| · 10^decimals = scaled / 2^shift exactly (scaled < 2^83).
     let scaled = u128::from(mantissa) * u128::from(scale);
-    let rounded = if shift >= 128 {
+    let rounded = if shift >= 84 {
         0 // scaled < 2^83 < half of 2^shift
     } else {
         let whole = scaled >> shift;
@@ -285,39 +511,30 @@ fn fixed_by_integers(v: f64, decimals: usize) -> Option<(EditText, f64)> {
     };
     let rounded = u64::try_from(rounded).ok().filter(|&r| r < 1 << 53)?;
     let (int_part, frac_part) = (rounded / scale, rounded % scale);
-    // Sign, integer digits, '.', up to 9 decimals: at most 1 + 16 + 1 + 9 bytes (< 2^53).
+    // Both operands are exact in f64 and the division rounds correctly, so
+    // this is what parsing the text gives.
+    let magnitude = rounded as f64 / scale as f64;
+    let written = if negative { -magnitude } else { magnitude };
+    let sign = negative && rounded != 0;
+    if let Some(text) = inline_digits(sign, int_part, frac_part, decimals) {
+        return Some((text, written));
+    }
+    // Written right to left into the end of `buf`: the decimals without their trailing zeros
+    // (zero-padded on the left to `used`), the point, the integer digits (at least one), the
+    // sign. At most 1 + 16 + 1 + 9 bytes (< 2^53).
     let mut buf = [0u8; 32];
-    let mut len = 0;
-    if negative && rounded != 0 {
-        buf[0] = b'-';
-        len = 1;
-    }
-    // The integer digits, two at a time from the right, into their place.
-    let n_int = decimal_digits(int_part);
-    let mut rest = int_part;
-    let mut p = len + n_int;
-    while rest >= 100 {
-        p -= 2;
-        let d = 2 * (rest % 100) as usize;
-        buf[p..p + 2].copy_from_slice(&DIGIT_PAIRS[d..d + 2]);
-        rest /= 100;
-    }
-    if rest >= 10 {
-        let d = 2 * rest as usize;
-        buf[len..len + 2].copy_from_slice(&DIGIT_PAIRS[d..d + 2]);
-    } else {
-        buf[len] = b'0' + rest as u8;
-    }
-    len += n_int;
+    let mut p = buf.len();
     if frac_part != 0 {
-        // The decimals without their trailing zeros, zero-padded on the left to `used`.
         let (mut rest, mut used) = (frac_part, decimals);
-        while rest % 10 == 0 {
+        // Fewer than `decimals` trailing zeros, since 0 < frac_part < 10^decimals.
+        while rest % 100 == 0 {
+            rest /= 100;
+            used -= 2;
+        }
+        if rest % 10 == 0 {
             rest /= 10;
             used -= 1;
         }
-        buf[len] = b'.';
-        let mut p = len + 1 + used;
         for _ in 0..used / 2 {
             p -= 2;
             let d = 2 * (rest % 100) as usize;
@@ -325,17 +542,112 @@ fn fixed_by_integers(v: f64, decimals: usize) -> Option<(EditText, f64)> {
             rest /= 100;
         }
         if used % 2 == 1 {
-            buf[p - 1] = b'0' + (rest % 10) as u8;
+            p -= 1;
+            buf[p] = b'0' + rest as u8;
         }
-        len += 1 + used;
+        p -= 1;
+        buf[p] = b'.';
+    }
+    let mut rest = int_part;
+    while rest >= 100 {
+        p -= 2;
+        let d = 2 * (rest % 100) as usize;
+        buf[p..p + 2].copy_from_slice(&DIGIT_PAIRS[d..d + 2]);
+        rest /= 100;
+    }
+    if rest >= 10 {
+        p -= 2;
+        let d = 2 * rest as usize;
+        buf[p..p + 2].copy_from_slice(&DIGIT_PAIRS[d..d + 2]);
+    } else {
+        p -= 1;
+        buf[p] = b'0' + rest as u8;
+    }
+    if negative && rounded != 0 {
+        p -= 1;
+        buf[p] = b'-';
     }
     // ASCII digits, sign and point only.
-    let text = EditText::from_ascii(&buf[..len]);
-    // Both operands are exact in f64 and the division rounds correctly, so
-    // this is what parsing the text gives.
-    let magnitude = rounded as f64 / scale as f64;
-    let written = if negative { -magnitude } else { magnitude };
+    let text = EditText::from_ascii_tail(&buf, p);
     Some((text, written))
+}
+
+/// 10^k for k = 0..=16 (integer parts are below 2^53 < 10^16).
+const POW10_INT: [u64; 17] = {
+    let mut t = [1u64; 17];
+    let mut k = 1;
+    while k < 17 {
+        t[k] = t[k - 1] * 10;
+        k += 1;
+    }
+    t
+};
+
+/// The text [`fixed_by_integers`] writes for a `sign`, the integer part and the `decimals`
+/// decimals `frac_part`, when it fits inline (`None` otherwise): the same characters, built
+/// right to left in one register (each one shifted in below the ones after it) and stored
+/// once, where writing
+/// them byte by byte and then moving the edit as words stalled on every load.
+#[inline]
+fn inline_digits(sign: bool, int_part: u64, frac_part: u64, decimals: usize) -> Option<EditText> {
+    let pair = |d: u64| {
+        let d = 2 * d as usize;
+        u128::from(u16::from_le_bytes([DIGIT_PAIRS[d], DIGIT_PAIRS[d + 1]]))
+    };
+    let mut w: u128 = 0;
+    let mut len = 0;
+    if frac_part != 0 {
+        let (mut rest, mut used) = (frac_part, decimals);
+        // Fewer than `decimals` trailing zeros, since 0 < frac_part < 10^decimals.
+        while rest % 100 == 0 {
+            rest /= 100;
+            used -= 2;
+        }
+        if rest % 10 == 0 {
+            rest /= 10;
+            used -= 1;
+        }
+        for _ in 0..used / 2 {
+            w = (w << 16) | pair(rest % 100);
+            rest /= 100;
+        }
+        if used % 2 == 1 {
+            w = (w << 8) | u128::from(b'0' + (rest % 10) as u8);
+        }
+        w = (w << 8) | u128::from(b'.');
+        len = used + 1;
+    }
+    // Room left for the integer digits (at least one) after the sign.
+    let room = INLINE_TEXT.checked_sub(len + usize::from(sign))?;
+    if room == 0 || int_part >= *POW10_INT.get(room)? {
+        return None;
+    }
+    let mut rest = int_part;
+    while rest >= 100 {
+        w = (w << 16) | pair(rest % 100);
+        rest /= 100;
+        len += 2;
+    }
+    if rest >= 10 {
+        w = (w << 16) | pair(rest);
+        len += 2;
+    } else {
+        w = (w << 8) | u128::from(b'0' + rest as u8);
+        len += 1;
+    }
+    if sign {
+        w = (w << 8) | u128::from(b'-');
+        len += 1;
+    }
+    // The text is the low `len` bytes of `w` (zeros above it), the first character in the
+    // lowest: right-aligned in the low INLINE_TEXT bytes once moved up by the room left.
+    let all = (w << (8 * (INLINE_TEXT - len))).to_le_bytes();
+    let mut bytes = [0; INLINE_TEXT];
+    bytes.copy_from_slice(&all[..INLINE_TEXT]);
+    Some(EditText::Inline {
+        len: len as u8,
+        bytes,
+    })
 }
 
 /// Fast path of [`format_fixed`]: the shortest text that reads back as `v`
@@ -395,9 +707,31 @@ pub fn normalize_quaternion(q: [f64; 4], reference: [f64; 4]) -> Option<[f64; 4]
     Some(out)
 }
 
+/// Half a unit of the last of `decimals` decimals: `0.5 * 10f64.powi(-decimals)` (a test
+/// checks the table against it), without the `powi` call per number.
+fn half_step(decimals: usize) -> f64 {
+    const HALF_STEPS: [f64; 10] = [
+        0.5 * 1e0,
+        0.5 * 1e-1,
+        0.5 * 1e-2,
+        0.5 * 1e-3,
+        0.5 * 1e-4,
+        0.5 * 1e-5,
+        0.5 * 1e-6,
+        0.5 * 1e-7,
+        0.5 * 1e-8,
+        0.5 * 1e-9,
+    ];
+    match HALF_STEPS.get(decimals) {
+        Some(&h) => h,
+        None => 0.5 * 10f64.powi(-(decimals as i32)),
+    }
+}
+
 /// An edit for `num` if `new` differs from it at the written precision, and the value the
 /// number's text reads back as afterwards (the edit's text parsed, or the original value when
 /// it keeps its text).
+#[inline]
 fn number_edit_read_back(num: Num, new: f64, decimals: usize) -> (Option<Edit>, f64) {
     let fast = fixed_by_integers(new, decimals)
         // The shortest text reads back as `new` itself.
@@ -410,8 +744,7 @@ fn number_edit_read_back(num: Num, new: f64, decimals: usize) -> (Option<Edit>, 
             (EditText::from(text.as_str()), written)
         }
     };
-    let half_step = 0.5 * 10f64.powi(-(decimals as i32));
-    if (written - num.value).abs() > half_step {
+    if (written - num.value).abs() > half_step(decimals) {
         (Some(Edit::with_text(num.span(), text)), written)
     } else {
         (None, num.value)
@@ -432,24 +765,9 @@ impl Program {
         rot: [f64; 4],
         robconf: Option<[i32; 4]>,
     ) -> Result<Vec<Edit>, RapidError> {
-        self.set_pose_edits_read_back(target, trans, rot, robconf)
-            .map(|(edits, _)| edits)
-    }
-
-    /// [`Program::set_pose_edits`], and what each number of the target reads back as after
-    /// the edits: `trans`, `rot`, `robconf` in order (the text written, parsed; the original
-    /// value where the text stays). The vector has room for exactly the edits there can be (7,
-    /// or 11 with `robconf`).
-    pub(crate) fn set_pose_edits_read_back(
-        &self,
-        target: &RobTarget,
-        trans: [f64; 3],
-        rot: [f64; 4],
-        robconf: Option<[i32; 4]>,
-    ) -> Result<(Vec<Edit>, [f64; 11]), RapidError> {
         let mut edits = Vec::with_capacity(if robconf.is_some() { 11 } else { 7 });
-        let read_back = self.set_pose_edits_into(target, trans, rot, robconf, &mut edits)?;
-        Ok((edits, read_back))
+        self.set_pose_edits_into(target, trans, rot, robconf, &mut edits)?;
+        Ok(edits)
     }
 
     /// [`Program::set_pose_edits`] appended to `out` (nothing is appended on an error), and
@@ -512,7 +830,7 @@ impl Program {
         // A quaternion component that equals the input's own normalised value at the written
         // precision keeps its text (`0.707107` stays, though |q| ≠ 1 in the last digit).
         let q_in = normalize_quaternion(target.rot_values(), target.rot_values());
-        let half_step = 0.5 * 10f64.powi(-(QUATERNION_DECIMALS as i32));
+        let half_step = half_step(QUATERNION_DECIMALS);
         for (k, v) in q.into_iter().enumerate() {
             if q_in.is_some_and(|qi| (qi[k] - v).abs() <= half_step) {
                 push((None, values[3 + k]));
@@ -532,6 +850,11 @@ impl Program {
     /// Applies edits built from this program and returns the new file bytes.
     pub fn rewrite(&self, edits: &[Edit]) -> Result<Vec<u8>, RapidError> {
         apply_edits(&self.source, edits)
+    }
+
+    /// [`Program::rewrite`] with edits kept in lists ([`Edits`], as `compensate` collects them).
+    pub fn rewrite_lists(&self, edits: &Edits) -> Result<Vec<u8>, RapidError> {
+        apply_edit_lists(&self.source, edits)
     }
 }
 
@@ -631,8 +954,9 @@ mod tests {
                     reference,
                     "{v:e} to {decimals} decimals"
                 );
-                if let Some((text, written)) = fixed_by_integers(v, decimals) {
-                    let text = text.as_str();
+                if let Some((edit_text, written)) = fixed_by_integers(v, decimals) {
+                    let text = edit_text.as_str();
+                    assert!(edit_text == EditText::from(text), "{text}");
                     assert_eq!(
                         matches!(EditText::from(text), EditText::Inline { .. }),
                         text.len() <= INLINE_TEXT
@@ -686,6 +1010,150 @@ mod tests {
                 .is_err()
         );
         assert_eq!(out.len(), before);
+    }
+
+    #[test]
+    fn half_steps_are_powi() {
+        for d in 0..12 {
+            assert_eq!(
+                half_step(d).to_bits(),
+                (0.5 * 10f64.powi(-(d as i32))).to_bits(),
+                "{d}"
+            );
+        }
+    }
+
+    #[test]
+    fn edit_lists_are_one_list() {
+        let src = b"abcdefgh";
+        let all = vec![
+            Edit::new(Span::new(0, 1), "X"),
+            Edit::new(Span::new(2, 4), ""),
+            Edit::new(Span::new(5, 5), "yz"),
+            Edit::new(Span::new(7, 8), "!"),
+        ];
+        let mut lists = Edits::new();
+        lists.push_chunk(all[..1].to_vec());
+        lists.push_chunk(Vec::new());
+        lists.push_chunk(all[1..].to_vec());
+        assert_eq!(lists.len(), 4);
+        assert_eq!(lists.chunks().len(), 2);
+        assert_eq!(lists, Edits::from(all.clone()));
+        assert_eq!(apply_edit_lists(src, &lists).unwrap(), b"Xbeyzfg!".to_vec());
+        assert_eq!(
+            apply_edit_lists(src, &lists).unwrap(),
+            apply_edits(src, &all).unwrap()
+        );
+        assert_eq!(lists.clone().into_vec(), all);
+        // Lists out of order are sorted, overlaps across lists are found.
+        let mut swapped = Edits::new();
+        swapped.push_chunk(all[2..].to_vec());
+        swapped.push_chunk(all[..2].to_vec());
+        assert_eq!(
+            apply_edit_lists(src, &swapped).unwrap(),
+            apply_edits(src, &all).unwrap()
+        );
+        let mut overlapping = Edits::new();
+        overlapping.push_chunk(vec![Edit::new(Span::new(0, 3), "")]);
+        overlapping.push_chunk(vec![Edit::new(Span::new(2, 4), "")]);
+        assert!(matches!(
+            apply_edit_lists(src, &overlapping),
+            Err(RapidError::OverlappingEdits { .. })
+        ));
+    }
+
+    #[test]
+    fn a_rewrite_on_threads_is_the_rewrite_in_one_pass() {
+        // A source above the parallel threshold, edits of every length change, in many pieces.
+        let src: Vec<u8> = (0..PARALLEL_REWRITE_BYTES + 12_345)
+            .map(|i| b'a' + (i % 26) as u8)
+            .collect();
+        let mut all = vec![Edit::new(Span::new(0, 0), "<")];
+        let mut at = 3;
+        while at + 20 < src.len() {
+            let k = all.len();
+            all.push(Edit::new(Span::new(at, at + k % 4), "x".repeat(k % 5)));
+            at += 7 + k % 13;
+        }
+        all.push(Edit::new(
+            Span::new(src.len() - 1, src.len()),
+            "-1234567890.123456",
+        ));
+        assert!(all.len() > 2 * REWRITE_PIECE_EDITS);
+        let one = apply_sorted(&src, all.iter()).unwrap();
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(2)
+            .build()
+            .unwrap();
+        let lists = {
+            let mut lists = Edits::new();
+            for list in all.chunks(1000) {
+                lists.push_chunk(list.to_vec());
+            }
+            lists
+        };
+        let (a, b) = pool.install(|| (apply_edits(&src, &all), apply_edit_lists(&src, &lists)));
+        assert!(on_threads(&src) || rayon::current_num_threads() == 1);
+        assert_eq!(a.unwrap(), one);
+        assert_eq!(b.unwrap(), one);
+        let added: usize = all.iter().map(|e| e.text().len()).sum();
+        let removed: usize = all.iter().map(|e| e.span().end - e.span().start).sum();
+        assert_eq!(one.len(), src.len() + added - removed);
+        assert_eq!(&one[..4], b"<abc");
+        assert_eq!(&one[one.len() - 19..], b"p-1234567890.123456");
+        // The same errors as in one pass.
+        let mut bad = all.clone();
+        let mid = bad.len() / 2;
+        bad[mid] = Edit::new(
+            Span::new(bad[mid - 1].span().start, bad[mid].span().end),
+            "",
+        );
+        let (a, b) = pool.install(|| {
+            (
+                apply_edits(&src, &bad).unwrap_err().to_string(),
+                apply_sorted(&src, bad.iter()).unwrap_err().to_string(),
+            )
+        });
+        assert_eq!(a, b);
+        assert!(a.contains("overlap"), "{a}");
+        let mut far = all.clone();
+        far.push(Edit::new(Span::new(src.len(), src.len() + 1), ""));
+        assert!(matches!(
+            pool.install(|| apply_edits(&src, &far)),
+            Err(RapidError::EditOutOfBounds { .. })
+        ));
+        assert_eq!(pool.install(|| apply_edits(&src, &[])).unwrap(), src);
+    }
+
+    #[test]
+    fn collected_edits_do_not_depend_on_threads() {
+        // More items than two lists; every third item pushes nothing, some push two edits.
+        let items: Vec<usize> = (0..2 * EDIT_CHUNK_ITEMS + 37).collect();
+        let make = |&i: &usize, r: &mut usize, out: &mut Vec<Edit>| {
+            *r = i + 1;
+            for k in 0..i % 3 {
+                out.push(Edit::new(
+                    Span::new(3 * i + k, 3 * i + k + 1),
+                    (i % 10).to_string(),
+                ));
+            }
+        };
+        let mut one = vec![0; items.len()];
+        let in_turn = collect_edits(&items, &mut one, false, make);
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(2)
+            .build()
+            .unwrap();
+        let mut two = vec![0; items.len()];
+        let on_threads = pool.install(|| collect_edits(&items, &mut two, true, make));
+        assert_eq!(in_turn.len(), items.iter().map(|i| i % 3).sum::<usize>());
+        assert_eq!(in_turn, on_threads);
+        assert_eq!(in_turn.chunks().len(), 3);
+        assert_eq!(one, two);
+        assert_eq!(one[5], 6);
+        let spans: Vec<usize> = in_turn.iter().map(|e| e.span().start).collect();
+        assert!(spans.is_sorted());
+        assert_eq!(spans[..3], [3, 6, 7]);
     }
 
     #[test]
