@@ -1006,56 +1006,8 @@ impl PreparedChain {
         out: &mut [f64],
         stride: usize,
     ) -> Pose {
-        let n = stride;
-        assert!(out.len() >= 3 * n);
-        // Rows of S.R and S.t.
-        let mut m = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
-        let mut t = [0.0f64; 3];
-        for op in self.ops.iter().rev() {
-            let c = op.param;
-            let a = op.kind.axis() as usize;
-            if op.kind.is_rotation() {
-                // The column, before the rotation joins S: S.Rᵀ (e_a × S.t).
-                let u = match a {
-                    0 => [0.0, -t[2], t[1]],
-                    1 => [t[2], 0.0, -t[0]],
-                    _ => [-t[1], t[0], 0.0],
-                };
-                for j in 0..3 {
-                    out[j * n + c] += u[0] * m[0][j] + u[1] * m[1][j] + u[2] * m[2][j];
-                }
-                let (sn, cs) = match op.joint {
-                    Some(j) => match qsc {
-                        Some(tab) if j < 6 => op.added_sin_cos(tab[j]),
-                        _ => (op.value + q[j]).sin_cos(),
-                    },
-                    None => op.sin_cos,
-                };
-                // S ← Rot_a(θ)·S: rows (and components of t) b, d rotate (the columns a
-                // rotation about the axis turns).
-                let (b, d) = rotation_columns(op.kind);
-                let (rb, rd) = (m[b], m[d]);
-                for j in 0..3 {
-                    m[b][j] = cs * rb[j] - sn * rd[j];
-                    m[d][j] = sn * rb[j] + cs * rd[j];
-                }
-                let (tb, td) = (t[b], t[d]);
-                t[b] = cs * tb - sn * td;
-                t[d] = sn * tb + cs * td;
-            } else {
-                t[a] += match op.joint {
-                    Some(j) => op.value + q[j],
-                    None => op.value,
-                };
-                for j in 0..3 {
-                    out[j * n + c] += m[a][j];
-                }
-            }
-        }
-        Pose {
-            r: Matrix3::from_fn(|i, j| m[i][j]),
-            t: Vector3::new(t[0], t[1], t[2]),
-        }
+        let [pose] = self.end_frame_position_jacobian_of::<1>([q], [qsc], out, stride);
+        pose
     }
 
     /// [`PreparedChain::end_frame_position_jacobian`] of [`LANES`] poses at once, with their
@@ -1070,9 +1022,25 @@ impl PreparedChain {
         out: &mut [f64],
         stride: usize,
     ) -> [Pose; LANES] {
-        const L: usize = LANES;
+        self.end_frame_position_jacobian_of::<LANES>(q.map(|q| &q[..]), qsc.map(Some), out, stride)
+    }
+
+    /// The sweep of [`PreparedChain::end_frame_position_jacobian`] for `L` poses side by
+    /// side: entry `(r, c)` of pose `l` at `(r · stride + c) · L + l` of `out` (for one pose,
+    /// row-major). Each pose's numbers go through the same operations in the same order
+    /// whatever `L` is, so every lane is bit for bit the one-pose result. Inlined into its
+    /// two callers, so that each gets the code of its own lane count.
+    #[inline(always)]
+    fn end_frame_position_jacobian_of<const L: usize>(
+        &self,
+        q: [&[f64]; L],
+        qsc: [Option<&JointSinCos>; L],
+        out: &mut [f64],
+        stride: usize,
+    ) -> [Pose; L] {
         let n = stride;
         assert!(out.len() >= L * 3 * n);
+        // Rows of S.R and S.t, per lane.
         let mut m = [[[0.0f64; L]; 3]; 3];
         for (i, row) in m.iter_mut().enumerate() {
             row[i] = [1.0; L];
@@ -1082,6 +1050,7 @@ impl PreparedChain {
             let c = op.param;
             let a = op.kind.axis() as usize;
             if op.kind.is_rotation() {
+                // The column, before the rotation joins S: S.Rᵀ (e_a × S.t).
                 let zero = [0.0; L];
                 let neg = |v: [f64; L]| v.map(|x| -x);
                 let u = match a {
@@ -1099,11 +1068,15 @@ impl PreparedChain {
                 let mut cs = [0.0; L];
                 for l in 0..L {
                     (sn[l], cs[l]) = match op.joint {
-                        Some(j) if j < 6 => op.added_sin_cos(qsc[l][j]),
-                        Some(j) => (op.value + q[l][j]).sin_cos(),
+                        Some(j) => match qsc[l] {
+                            Some(tab) if j < 6 => op.added_sin_cos(tab[j]),
+                            _ => (op.value + q[l][j]).sin_cos(),
+                        },
                         None => op.sin_cos,
                     };
                 }
+                // S ← Rot_a(θ)·S: rows (and components of t) b, d rotate (the columns a
+                // rotation about the axis turns).
                 let (b, d) = rotation_columns(op.kind);
                 let (rb, rd) = (m[b], m[d]);
                 for j in 0..3 {
