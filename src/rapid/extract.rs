@@ -766,6 +766,15 @@ fn compact_robtarget(src: &[u8], open: usize) -> Option<(usize, RtValues)> {
     Some((end, v))
 }
 
+/// The byte after the robtarget literal written without trivia at `open` (the text
+/// [`compact_robtarget`] reads), its numbers only delimited as the lexer delimits them, not
+/// converted; `None` for any other text.
+fn compact_robtarget_end(src: &[u8], open: usize) -> Option<usize> {
+    walk_compact_robtarget(src, open, 17, |_, _, _, digits| {
+        Some(super::lexer::number_end(src, digits))
+    })
+}
+
 /// Walks a robtarget literal written without trivia (`[[1,-2,3],[…`) from its `[` at `open`
 /// in `src`: for the `k`-th number (0..17, from its sign at `start`, `negative` for a `-`, its
 /// digits at `digits`)
@@ -1020,8 +1029,10 @@ impl<'a> Builder<'a> {
     /// [`Builder::read_statements`] keeps it, when its text shows at once where it ends and
     /// that it is not a declaration: an identifier that is not a declaration's first word,
     /// then, on the same line, only identifiers that are no block keyword, numbers, spaces,
-    /// tabs, `,` `\\` `:=` `.` `+` `-` `*` `/` `=` and balanced `(` `)` `{` `}`, up to a `;`
-    /// outside them (a move `MoveL p10, v1000, z10, tool0\\WObj:=wobj0;`). Returns the byte
+    /// tabs, `,` `\\` `:=` `.` `+` `-` `*` `/` `=`, balanced `(` `)` `{` `}` and robtarget
+    /// literals written without trivia ([`compact_robtarget_end`]), up to a `;` outside them
+    /// (a move `MoveL p10, v1000, z10, tool0\\WObj:=wobj0;`, or `MoveL [[…]], v200, z1,
+    /// tool;` as CAM output writes its inline targets). Returns the byte
     /// after the `;`; `None` (nothing kept) for any other text, which the tokens then read.
     /// Only called where a statement starts (no token of the text before it is pending);
     /// `routine` is the routine being read.
@@ -1059,6 +1070,9 @@ impl<'a> Builder<'a> {
                 b'.' if src.get(i + 1).is_some_and(u8::is_ascii_digit) => i = number_end(src, i),
                 b' ' | b'\t' | b',' | b'\\' | b'.' | b'+' | b'-' | b'*' | b'/' | b'=' => i += 1,
                 b':' if src.get(i + 1) == Some(&b'=') => i += 2,
+                // An inline target as generators write it (`MoveL [[350,-150,163.1],…], v200,
+                // z1, tool;`): its numbers are read later, with the statement.
+                b'[' => i = compact_robtarget_end(src, i)?,
                 b'(' | b'{' => {
                     *open.get_mut(depth)? = c;
                     depth += 1;
@@ -2576,6 +2590,15 @@ mod tests {
             "MoveL q, v1000, z10, tool0\\WObj:=w;",
             "MoveL Offs(p,1,2,-3.5), v1000, fine, tool{2}\\WObj:=w;",
             "MoveL RelTool(q, 0, 0, 10 \\Rz:=45), v1000, z10, t;",
+            "MoveL RT, v200, z1, tSpindle;",
+            "MoveL Offs(RT,1,2,3), v200, z1, t\\WObj:=w;",
+            "MoveL [[1,2],[1,0,0,0],[0,0,0,0],[9E9,9E9,9E9,9E9,9E9,9E9]], v, z, t;",
+            "MoveL [[1,2,3],[1,0,0,0],[0,0,0,0],[9E9,9E9,9E9,9E9,9E9,1e400]], v, z, t;",
+            "MoveL [[1,2,3],[1,0,0,0],[0,0,0,0],[9E9,9E9,9E9,9E9,9E9,9E9]]x, v, z, t;",
+            "MoveL [[1,2,3],[1,0,0,0],[0,0,0,0],[9E9,9E9,9E9,9E9,9E9,9E9]] , [RT], z, t;",
+            "MoveAbsJ [[0,0,0,0,30,0],[9E9,9E9,9E9,9E9,9E9,9E9]], v, z, t;",
+            "MoveC RT, RT, v, z, t;",
+            "x := [[1,2,3],[1,0,0,0],[0,0,0,0],[9E9,9E9,9E9,9E9,9E9,9E9]];",
             "a := Offs",
             "x := y{2}.trans.x + .5 * 2E3;",
             "ConfL\\Off;",
@@ -2643,6 +2666,32 @@ mod tests {
             read > 1000,
             "declarations read from their bytes in the corpus: {read}"
         );
+    }
+
+    #[test]
+    fn inline_moves_as_cam_output_writes_them_are_kept_from_their_bytes() {
+        // Every move of a CAM-style module (inline targets without spaces) is kept from its
+        // bytes, and read later as its tokens would have been; one with a space inside its
+        // literal goes through the tokens.
+        let mut src = String::from("MODULE cam\r\n  PROC main()\r\n");
+        for k in 0..200 {
+            let space = if k == 7 { " " } else { "" };
+            src += &format!(
+                "    MoveL [[{k}.5,-150.000,163.140],[0.15681567,-0.10691838,0.98024130,{space}-0.05571625],[1,0,1,7],[9E+09,9E+09,9E+09,9E+09,9E+09,9E+09]], v200, z1, tSpindle;\r\n"
+            );
+        }
+        src += "  ENDPROC\r\nENDMODULE\r\n";
+        let (fast, tokens, n) = both_ways("cam.mod", src.as_bytes());
+        assert_eq!(fast, tokens);
+        // 198 of them: the first is read with the tokens of `PROC main()` (no `;` ends a
+        // routine's head), and so is the one with a space.
+        assert_eq!(n, 198);
+        let (p, errors) = build("cam.mod", src.into_bytes());
+        assert!(errors.is_empty());
+        assert_eq!(p.robtargets().len(), 200);
+        assert_eq!(p.robtargets()[3].trans_values(), [3.5, -150.0, 163.14]);
+        assert_eq!(p.robtargets()[7].rot_values()[3], -0.05571625);
+        assert!(p.robtargets().iter().all(|t| t.usages.len() == 1));
     }
 
     #[test]
