@@ -392,7 +392,7 @@ pub fn check_program(
                 fitting_confdata: None,
                 singularity: None,
                 external_axes: connected_external_axes(target),
-                runtime_changes: target.changes.iter().map(|c| c.to_string()).collect(),
+                runtime_changes: target.changes().iter().map(|c| c.to_string()).collect(),
                 predicted_error_mm: None,
                 predicted_error_deg: None,
                 failures: Vec::new(),

@@ -24,10 +24,10 @@ fn pose_of(p: &rapid::Pose) -> Pose {
 fn tcp_in_base(prog: &Program, t: &RobTarget) -> (Pose, Pose, ConfData) {
     let u = t.usages.iter().find(|u| u.role.is_motion()).expect("used");
     let tool = prog
-        .tool(u.tool.as_deref().unwrap())
+        .tool(u.tool().unwrap())
         .map(|t| pose_of(&t.tframe))
         .unwrap_or_else(Pose::identity);
-    let wobj = match u.wobj.as_deref() {
+    let wobj = match u.wobj() {
         Some(w) => {
             let w = prog.wobj(w).unwrap();
             pose_of(&w.uframe).compose(&pose_of(&w.oframe))

@@ -48,7 +48,7 @@ fn a_move_to_an_element_of_an_array_of_names_reaches_that_name_only() {
     for (i, t) in rts.iter().enumerate() {
         assert_eq!(t.usages.len(), 1, "{}", t.label());
         // P{i} is declared on line 2 + i; its move is on line 2 + n + 2 + i.
-        assert_eq!(t.usages[0].line, n + 4 + i, "{}", t.label());
+        assert_eq!(t.usages[0].line(), n + 4 + i, "{}", t.label());
     }
 }
 
@@ -65,7 +65,7 @@ fn a_move_through_an_array_with_a_computed_index_reaches_every_element_once() {
     let report = rapid::task::link(&mut p);
     assert_eq!(report.usages_added, 2 * n);
     for t in p[0].robtargets() {
-        let lines: Vec<usize> = t.usages.iter().map(|u| u.line).collect();
+        let lines: Vec<usize> = t.usages.iter().map(|u| u.line()).collect();
         assert_eq!(lines, vec![n + 5, n + 6], "{}", t.label());
     }
 }
@@ -125,7 +125,7 @@ fn assignment_cycles_end_and_long_chains_are_followed() {
     let rts = p[0].robtargets();
     assert_eq!(rts.len(), 1);
     assert_eq!(rts[0].usages.len(), 1);
-    assert_eq!(&*rts[0].usages[0].instruction, "MoveL");
+    assert_eq!(rts[0].usages[0].instruction(), "MoveL");
 }
 
 #[test]

@@ -145,7 +145,7 @@ fn measurement_module_parses_and_every_jointtarget_is_within_limits() {
     for (i, (jt, q)) in jts.iter().zip(&p.selection.joints).enumerate() {
         assert_eq!(jt.name.as_deref(), Some(format!("jPose{}", i + 1).as_str()));
         assert_eq!(jt.usages.len(), 1, "jPose{} used once", i + 1);
-        assert_eq!(&*jt.usages[0].instruction, "MoveAbsJ");
+        assert_eq!(jt.usages[0].instruction(), "MoveAbsJ");
         assert!(jt.extax.iter().all(|n| n.is_unconnected_axis()));
         for (j, n) in jt.robax.iter().enumerate() {
             let (lo, hi) = m.joint_limits_rad[j];

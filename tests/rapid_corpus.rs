@@ -136,8 +136,8 @@ fn waam_test_v3_pose_moves_are_reported_but_targets_are_read() {
         }
     )));
     let arc = &program.robtargets()[0];
-    assert_eq!(&*arc.usages[0].instruction, "ArcLStart");
-    assert_eq!(arc.usages[0].tool.as_deref(), Some("tWeldgun"));
+    assert_eq!(arc.usages[0].instruction(), "ArcLStart");
+    assert_eq!(arc.usages[0].tool(), Some("tWeldgun"));
 }
 
 #[test]
@@ -168,13 +168,13 @@ fn weld_program_usages_and_runtime_changes() {
     let mv = t
         .usages
         .iter()
-        .find(|u| u.line == 1845)
+        .find(|u| u.line() == 1845)
         .expect("MoveJ at line 1845");
     assert_eq!(
-        (&*mv.instruction, mv.tool.as_deref(), mv.wobj.as_deref()),
+        (mv.instruction(), mv.tool(), mv.wobj()),
         ("MoveJ", Some("tWeldGun"), None)
     );
-    assert!(t.changes.iter().any(
+    assert!(t.changes().iter().any(
         |c| matches!(c, rapid::RuntimeChange::Assigned { from: Some(f), .. } if f == "CRobT")
     ));
     assert!(!p.wobjs().is_empty());
@@ -209,14 +209,14 @@ fn circle_offset_moves_through_offs_with_the_wobj() {
     let c10 = &p.robtargets()[0];
     assert_eq!(c10.name.as_deref(), Some("circ_10"));
     assert!(
-        c10.changes.iter().any(
+        c10.changes().iter().any(
             |c| matches!(c, rapid::RuntimeChange::Offset { function, .. } if function == "Offs")
         )
     );
     assert!(
         c10.usages
             .iter()
-            .all(|u| u.tool.as_deref() == Some("cone") && u.wobj.as_deref() == Some("Circle"))
+            .all(|u| u.tool() == Some("cone") && u.wobj() == Some("Circle"))
     );
-    assert!(c10.usages.iter().any(|u| u.via.as_deref() == Some("Offs")));
+    assert!(c10.usages.iter().any(|u| u.via() == Some("Offs")));
 }

@@ -62,8 +62,8 @@ fn inline_movel_target() {
     let p = rapid::parse("t", src.to_vec()).expect("parse");
     let t = &p.robtargets()[0];
     assert_eq!(t.name, None);
-    assert_eq!(t.usages[0].tool.as_deref(), Some("tool0"));
-    assert_eq!(t.usages[0].wobj.as_deref(), Some("wobj1"));
+    assert_eq!(t.usages[0].tool(), Some("tool0"));
+    assert_eq!(t.usages[0].wobj(), Some("wobj1"));
     let out = set(
         src,
         "<inline>",
@@ -195,7 +195,7 @@ fn sample_cell_model() {
         Some(rapid::Scope::Local)
     );
     assert!(
-        pick.changes
+        pick.changes()
             .iter()
             .any(|c| matches!(c, rapid::RuntimeChange::Offset { .. }))
     );
@@ -229,13 +229,13 @@ fn sample_cell_model() {
         rapid::TargetRole::CirPoint
     );
     assert_eq!(
-        only(&p, "pPath{3}").usages[0].wobj.as_deref(),
+        only(&p, "pPath{3}").usages[0].wobj(),
         Some("wTable")
     );
     assert_eq!(p.tools().len(), 2);
     assert_eq!(p.tool("tgun").map(|t| t.usages.len()), Some(7));
     assert_eq!(p.wobj("wTable").map(|w| w.ufprog), Some(true));
-    assert_eq!(&*p.jointtargets()[0].usages[0].instruction, "MoveAbsJ");
+    assert_eq!(&*p.jointtargets()[0].usages[0].instruction(), "MoveAbsJ");
     let d = p
         .declarations()
         .iter()

@@ -15,10 +15,10 @@ fn compact_if_moves_are_usages() {
         .iter()
         .map(|u| {
             (
-                &*u.instruction,
-                u.tool.as_deref(),
-                u.wobj.as_deref(),
-                u.line,
+                u.instruction(),
+                u.tool(),
+                u.wobj(),
+                u.line(),
             )
         })
         .collect();
@@ -31,7 +31,7 @@ fn compact_if_moves_are_usages() {
     );
     let inline = &targets[1];
     assert_eq!(inline.usages.len(), 1);
-    assert_eq!(&*inline.usages[0].instruction, "MoveJ");
-    assert_eq!(inline.usages[0].tool.as_deref(), Some("tH"));
-    assert_eq!(inline.usages[0].line, 5);
+    assert_eq!(inline.usages[0].instruction(), "MoveJ");
+    assert_eq!(inline.usages[0].tool(), Some("tH"));
+    assert_eq!(inline.usages[0].line(), 5);
 }

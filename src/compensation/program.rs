@@ -480,10 +480,10 @@ impl<'a> Frames<'a> {
         };
         for t in program.robtargets() {
             for u in t.usages.iter().filter(|u| u.role.is_motion()) {
-                if let Some(n) = &u.tool {
+                if let (Some(n), _) = u.tool_wobj() {
                     add(&mut tool_names, n);
                 }
-                if let Some(n) = &u.wobj {
+                if let (_, Some(n)) = u.tool_wobj() {
                     add(&mut wobj_names, n);
                 }
             }
@@ -743,7 +743,7 @@ fn compensate_target(
 ) -> (TargetReport, Vec<Edit>) {
     let mut r = TargetReport::blank(target);
     r.warnings = target
-        .changes
+        .changes()
         .iter()
         .filter(|c| !matches!(c, rapid::RuntimeChange::Offset { .. }))
         .map(|c| format!("modified at run time ({c}): compensated as declared"))
@@ -806,7 +806,7 @@ pub(crate) fn resolve(
     // Usually every move uses the target with one tool/wobj pair: check that without building
     // the list of pairs.
     let mut motions = target.usages.iter().filter(|u| u.role.is_motion());
-    let same = |a: &Option<Arc<str>>, b: &Option<Arc<str>>| match (a, b) {
+    let same = |a: Option<&str>, b: Option<&str>| match (a, b) {
         (Some(a), Some(b)) => a.eq_ignore_ascii_case(b),
         (None, None) => true,
         _ => false,
@@ -814,10 +814,10 @@ pub(crate) fn resolve(
     let single = motions.next().filter(|first| {
         motions
             .clone()
-            .all(|u| same(&u.tool, &first.tool) && same(&u.wobj, &first.wobj))
+            .all(|u| same(u.tool(), first.tool()) && same(u.wobj(), first.wobj()))
     });
-    let one_pair = |t: &Option<Arc<str>>, w: &Option<Arc<str>>| match t {
-        Some(t) => Ok((t.clone(), w.clone())),
+    let one_pair = |(t, w): (Option<&Arc<str>>, Option<&Arc<str>>)| match t {
+        Some(t) => Ok((t.clone(), w.cloned())),
         None => Err((
             Status::Failed,
             "the move instruction's tool argument was not found".to_string(),
@@ -829,7 +829,7 @@ pub(crate) fn resolve(
         None => target.tool_wobj_pairs(),
     };
     let (tool_name, wobj_name) = match (single, pairs.as_slice()) {
-        (Some(u), _) => one_pair(&u.tool, &u.wobj)?,
+        (Some(u), _) => one_pair(u.tool_wobj())?,
         (None, []) => match &opts.default_tool {
             Some(t) => (
                 Arc::from(t.as_str()),
@@ -842,7 +842,7 @@ pub(crate) fn resolve(
                 ));
             }
         },
-        (None, [(t, w)]) => one_pair(t, w)?,
+        (None, [(t, w)]) => one_pair((t.as_ref(), w.as_ref()))?,
         (None, many) => {
             let list: Vec<String> = many
                 .iter()
@@ -866,13 +866,13 @@ pub(crate) fn resolve(
     if let Some(u) = target
         .usages
         .iter()
-        .find(|u| u.role.is_motion() && u.synchronised)
+        .find(|u| u.role.is_motion() && u.synchronised())
     {
         return Err((
             Status::Failed,
             format!(
                 "{} at line {} is a synchronised MultiMove move (\\ID): coordinated robots are not supported; not compensated",
-                u.instruction, u.line
+                u.instruction(), u.line()
             ),
         ));
     }
@@ -1097,9 +1097,9 @@ fn verify(
     }
     // Moves under ConfL\Off / ConfJ\Off do not enforce the written quadrants.
     for u in target.usages.iter().filter(|u| u.role.is_motion()) {
-        if let Some(off) = u.conf_off_line {
-            let switch = if u.instruction.to_ascii_lowercase().starts_with("movej")
-                || u.instruction.to_ascii_lowercase().starts_with("triggj")
+        if let Some(off) = u.conf_off_line() {
+            let switch = if u.instruction().to_ascii_lowercase().starts_with("movej")
+                || u.instruction().to_ascii_lowercase().starts_with("triggj")
             {
                 "ConfJ"
             } else {
@@ -1107,8 +1107,8 @@ fn verify(
             };
             r.warnings.push(format!(
                 "{} at line {} runs after {switch}\\Off (line {off}): the controller takes the solution nearest the current joints and does not enforce the written confdata [{},{},{},{}] (verified with it)",
-                u.instruction,
-                u.line,
+                u.instruction(),
+                u.line(),
                 written.conf.cf1,
                 written.conf.cf4,
                 written.conf.cf6,
@@ -1146,13 +1146,13 @@ fn displaced_uses(
     r: &mut TargetReport,
 ) {
     for u in target.usages.iter().filter(|u| u.role.is_motion()) {
-        let Some(func) = u.via.as_deref() else {
+        let Some(func) = u.via() else {
             continue;
         };
-        let Some(&d) = u.displacement_mm.as_deref() else {
+        let Some(&d) = u.displacement_mm() else {
             r.warnings.push(format!(
                 "used through {func} at line {} with non-literal offsets: the displaced pose is not checked",
-                u.line
+                u.line()
             ));
             continue;
         };
@@ -1177,12 +1177,12 @@ fn displaced_uses(
                 let e = PoseError::between(&desired_d, &comp.real_tcp(&sol.q, &t.spec));
                 r.warnings.push(format!(
                     "used through {func}(…, {}, {}, {}) at line {}: the displacement itself is not compensated; the displaced pose lands {:.4} mm from where it is meant ({:.2e} mm at the target itself)",
-                    d.x, d.y, d.z, u.line, e.position_mm, at_target_mm
+                    d.x, d.y, d.z, u.line(), e.position_mm, at_target_mm
                 ));
             }
             Err(e) => r.warnings.push(format!(
                 "used through {func} at line {}: the displaced pose is not reachable ({e})",
-                u.line
+                u.line()
             )),
         }
     }

@@ -24,8 +24,8 @@ use super::instructions::{self, RUNTIME_FUNCTIONS};
 use super::lexer::{Lexer, LineIndex, Span, TokenKind, number_value};
 use super::model::{
     DataLink, DataLinkKind, Declaration, Dim, Displacement, JointTarget, ModuleHeader, Num, Pose,
-    Program, RobTarget, RuntimeChange, Scope, Storage, TargetRole, ToolData, Usage, WobjData,
-    push_usage,
+    Program, RobTarget, RuntimeChange, Scope, Storage, TargetRole, ToolData, Usage, UsageContext,
+    Usages, WobjData, narrow,
 };
 use super::parser::{
     Agg, AggBuf, Args, Cutter, Item, Stmt, Stream, aggregate, arguments, arguments_into,
@@ -269,6 +269,13 @@ struct Builder<'a> {
     /// Texts of usages (instruction, tool, work object, function) by their source bytes: one
     /// shared allocation per distinct text.
     texts: HashMap<&'a [u8], Arc<str>, BuildHasherDefault<NameHasher>>,
+    /// The distinct contexts of usages (instruction, tool, work object, …): one shared
+    /// allocation each, which every usage with that context holds.
+    contexts: std::collections::HashSet<Arc<UsageContext>>,
+    /// The context of the last instruction (moves in a row mostly share one).
+    last_context: Option<Arc<UsageContext>>,
+    /// The type names of the declarations, one shared text each.
+    type_names: Vec<Arc<str>>,
     /// The statements that are not declarations, read once all declarations are known.
     deferred: Vec<Deferred>,
     /// Routines of the deferred statements.
@@ -960,6 +967,35 @@ impl<'a> Builder<'a> {
         t
     }
 
+    /// The shared text of a declaration's type name.
+    fn type_name(&mut self, name: std::borrow::Cow<'static, str>) -> Arc<str> {
+        if let Some(t) = self.type_names.iter().find(|t| ***t == *name) {
+            return t.clone();
+        }
+        let t: Arc<str> = Arc::from(name);
+        self.type_names.push(t.clone());
+        t
+    }
+
+    /// The shared copy of `context` (made on its first use).
+    fn share_context(&mut self, context: UsageContext) -> Arc<UsageContext> {
+        if let Some(last) = &self.last_context
+            && **last == context
+        {
+            return last.clone();
+        }
+        let shared = match self.contexts.get(&context) {
+            Some(c) => c.clone(),
+            None => {
+                let c = Arc::new(context);
+                self.contexts.insert(c.clone());
+                c
+            }
+        };
+        self.last_context = Some(shared.clone());
+        shared
+    }
+
     /// Reads the statements `stmts` of `s` (and empties `stmts`): module headers and
     /// declarations now, every other statement (module headers too) later, in
     /// [`Builder::read_deferred`].
@@ -970,7 +1006,7 @@ impl<'a> Builder<'a> {
             } else if let Some((decl, name_at, init)) = self.declaration(s, &st, lines) {
                 let idx = self.found.decls.len();
                 self.names.insert(s.text(name_at), idx);
-                let list = List::of(&decl.type_name);
+                let list = List::of(decl.type_name());
                 let at = match list {
                     List::Rob => self.found.robtargets.len(),
                     List::Joint => self.found.jointtargets.len(),
@@ -1158,13 +1194,14 @@ impl<'a> Builder<'a> {
         let name: Arc<str> = Arc::from(std::str::from_utf8(ident).ok()?);
         let decl = Declaration {
             name: name.clone(),
-            type_name: std::borrow::Cow::Borrowed("robtarget"),
+            type_name: self.type_name("robtarget".into()),
             storage,
             scope,
             routine: routine.as_ref().map(|r| self.routine_name(r)),
             dims: Box::default(),
-            line: lines.line(name_start),
-            span: Span::new(at, end),
+            line: narrow(lines.line(name_start)),
+            start: narrow(at),
+            end: narrow(end),
         };
         let idx = self.found.decls.len();
         self.names.insert(ident, idx);
@@ -1368,13 +1405,14 @@ impl<'a> Builder<'a> {
         let init = (j < end && s.is_op(j, b":=")).then_some((j + 1, end));
         let decl = Declaration {
             name,
-            type_name,
+            type_name: self.type_name(type_name),
             storage,
             scope,
             routine: st.routine.as_ref().map(|r| self.routine_name(r)),
             dims: dims.into_boxed_slice(),
-            line: lines.line(s.span(name_at).start),
-            span: s.range_span(st.start, st.end),
+            line: narrow(lines.line(s.span(name_at).start)),
+            start: narrow(s.range_span(st.start, st.end).start),
+            end: narrow(s.range_span(st.start, st.end).end),
         };
         Some((decl, name_at, init))
     }
@@ -1393,7 +1431,7 @@ impl<'a> Builder<'a> {
         // A scalar robtarget written plainly (nearly all of them): read straight from the
         // tokens, as the general aggregate walk below would.
         if self.found.decls[d].dims.is_empty()
-            && self.found.decls[d].type_name == "robtarget"
+            && self.found.decls[d].type_name() == "robtarget"
             && let Some((span, v)) = plain_robtarget(s, open)
         {
             let name = self.found.decls[d].name.clone();
@@ -1429,7 +1467,7 @@ impl<'a> Builder<'a> {
         depth: usize,
         path: &mut Vec<usize>,
     ) {
-        let is_rt = self.found.decls[d].type_name == "robtarget";
+        let is_rt = self.found.decls[d].type_name() == "robtarget";
         if depth > 0 {
             let level = self.found.decls[d].dims.len() - depth;
             if let Some(Dim::Literal(n)) = self.found.decls[d].dims.get(level)
@@ -1485,7 +1523,7 @@ impl<'a> Builder<'a> {
         let index = (!self.found.decls[d].dims.is_empty()).then(|| path.clone());
         let name = self.found.decls[d].name.clone();
         let (line, _) = lines.line_col(agg.span.start);
-        match &*self.found.decls[d].type_name {
+        match self.found.decls[d].type_name() {
             "robtarget" => match robtarget_values(s.src, agg) {
                 Ok(v) => {
                     self.push_robtarget(lines, agg.span, v, Some(name), index, None, Some(d));
@@ -1503,7 +1541,7 @@ impl<'a> Builder<'a> {
                         line,
                         robax,
                         extax,
-                        usages: Vec::new(),
+                        usages: Usages::new(),
                         references: 0,
                     });
                 }
@@ -1556,19 +1594,16 @@ impl<'a> Builder<'a> {
         if let Some(d) = declaration {
             self.lits[d].end = idx as u32 + 1;
         }
-        self.found.robtargets.push(RobTarget {
+        self.found.robtargets.push(RobTarget::new(
             name,
-            index: index.map(Vec::into_boxed_slice),
-            member: member.map(Vec::into_boxed_slice),
+            index.map(Vec::into_boxed_slice),
+            member.map(Vec::into_boxed_slice),
             declaration,
             span,
             line,
             column,
-            values: robtarget_array(&trans, &rot, &robconf, &extax),
-            usages: Vec::new(),
-            changes: Vec::new(),
-            references: 0,
-        });
+            robtarget_array(&trans, &rot, &robconf, &extax),
+        ));
         idx
     }
 
@@ -1853,19 +1888,29 @@ impl<'a> Builder<'a> {
         let line = lines.line(s.span(st.start).start);
         let tool_text = tool.map(|(a, b)| self.intern(s.range_span(a, b).slice(s.src)));
         let wobj_text = wobj.map(|(a, b)| self.intern(s.range_span(a, b).slice(s.src)));
-        let usage =
-            |role: TargetRole, via: Option<Arc<str>>, displacement_mm: Option<[f64; 3]>| Usage {
-                instruction: instr.clone(),
-                role,
-                line,
-                span: s.range_span(st.start, st.end),
-                tool: tool_text.clone(),
-                wobj: wobj_text.clone(),
-                via,
-                displacement_mm: displacement_mm.map(Box::new),
-                conf_off_line,
-                synchronised,
+        let context = UsageContext {
+            instruction: instr.clone(),
+            tool: tool_text,
+            wobj: wobj_text,
+            via: None,
+            displacement_mm: None,
+            conf_off_line,
+            synchronised,
+        };
+        let span = s.range_span(st.start, st.end);
+        let plain = self.share_context(context.clone());
+        let usage = |b: &mut Self, role: TargetRole, via: Option<Arc<str>>, d: Option<[f64; 3]>| {
+            let shared = if via.is_none() && d.is_none() {
+                plain.clone()
+            } else {
+                b.share_context(UsageContext {
+                    via,
+                    displacement_mm: d,
+                    ..context.clone()
+                })
             };
+            Usage::new(shared, role, line, span)
+        };
         for &(pos, role) in layout.targets {
             let Some(&(a, b)) = args.positional.get(pos) else {
                 continue;
@@ -1873,10 +1918,12 @@ impl<'a> Builder<'a> {
             match self.target_ref(s, a, b) {
                 TargetRef::Inline(open) => {
                     consumed.push(open);
-                    self.inline_target(s, lines, open, role, usage(role, None, None));
+                    let u = usage(self, role, None, None);
+                    self.inline_target(s, lines, open, role, u);
                 }
                 TargetRef::Named { name_at, index } => {
-                    self.attach(s, st, name_at, &index, usage(role, None, None));
+                    let u = usage(self, role, None, None);
+                    self.attach(s, st, name_at, &index, u);
                     if role == TargetRole::SearchPoint {
                         let change = RuntimeChange::SearchResult {
                             instruction: instr.to_string(),
@@ -1891,11 +1938,8 @@ impl<'a> Builder<'a> {
                     displacement_mm,
                 } => {
                     if let TargetRef::Named { name_at, index } = *inner {
-                        let u = usage(
-                            role,
-                            Some(self.intern(function.as_bytes())),
-                            displacement_mm,
-                        );
+                        let via = Some(self.intern(function.as_bytes()));
+                        let u = usage(self, role, via, displacement_mm);
                         self.attach(s, st, name_at, &index, u);
                     }
                 }
@@ -1909,9 +1953,9 @@ impl<'a> Builder<'a> {
             let sel = self.select(self.literals(d, List::Tool), &index, |i| {
                 self.found.tools[i].index.as_deref()
             });
-            let u = usage(TargetRole::Tool, None, None);
+            let u = usage(self, TargetRole::Tool, None, None);
             for i in sel {
-                push_usage(&mut self.found.tools[i].usages, u.clone());
+                self.found.tools[i].usages.push(u.clone());
             }
         }
         if let Some((a, b)) = wobj
@@ -1921,12 +1965,9 @@ impl<'a> Builder<'a> {
             let sel = self.select(self.literals(d, List::Wobj), &index, |i| {
                 self.found.wobjs[i].index.as_deref()
             });
-            let u = Usage {
-                role: TargetRole::WorkObject,
-                ..usage(TargetRole::Tool, None, None)
-            };
+            let u = usage(self, TargetRole::WorkObject, None, None);
             for i in sel {
-                push_usage(&mut self.found.wobjs[i].usages, u.clone());
+                self.found.wobjs[i].usages.push(u.clone());
             }
         }
         self.args = args;
@@ -1946,7 +1987,7 @@ impl<'a> Builder<'a> {
             && let Some((span, v)) = plain_robtarget(s, open)
         {
             let i = self.push_robtarget(lines, span, v, None, None, None, None);
-            push_usage(&mut self.found.robtargets[i].usages, usage);
+            self.found.robtargets[i].usages.push(usage);
             return;
         }
         self.with_aggregate(s, open, |b, agg| {
@@ -1972,7 +2013,7 @@ impl<'a> Builder<'a> {
                     line: lines.line(agg.span.start),
                     robax,
                     extax,
-                    usages: vec![usage],
+                    usages: Usages::from(usage),
                     references: 0,
                 });
             }
@@ -1982,7 +2023,7 @@ impl<'a> Builder<'a> {
             self.problems.push((
                 agg.span,
                 SyntaxProblem::PoseForRobtarget {
-                    instruction: usage.instruction.to_string(),
+                    instruction: usage.instruction().to_string(),
                 },
             ));
             return;
@@ -1990,7 +2031,7 @@ impl<'a> Builder<'a> {
         match robtarget_values(src, agg) {
             Ok(v) => {
                 let i = self.push_robtarget(lines, agg.span, v, None, None, None, None);
-                push_usage(&mut self.found.robtargets[i].usages, usage);
+                self.found.robtargets[i].usages.push(usage);
             }
             Err(p) => self.problems.push(p),
         }
@@ -2005,29 +2046,29 @@ impl<'a> Builder<'a> {
         usage: Usage,
     ) {
         match self.resolve(s, name_at, &st.routine) {
-            Some(d) if self.found.decls[d].type_name == "jointtarget" => {
+            Some(d) if self.found.decls[d].type_name() == "jointtarget" => {
                 let sel = self.select(self.literals(d, List::Joint), index, |i| {
                     self.found.jointtargets[i].index.as_deref()
                 });
                 if !sel.is_empty() {
                     let last = sel.end - 1;
                     for i in sel.start..last {
-                        push_usage(&mut self.found.jointtargets[i].usages, usage.clone());
+                        self.found.jointtargets[i].usages.push(usage.clone());
                     }
-                    push_usage(&mut self.found.jointtargets[last].usages, usage);
+                    self.found.jointtargets[last].usages.push(usage);
                 }
             }
             Some(d) => {
                 let sel = self.select(self.literals(d, List::Rob), index, |i| {
-                    self.found.robtargets[i].index.as_deref()
+                    self.found.robtargets[i].index()
                 });
                 if !sel.is_empty() {
                     let last = sel.end - 1;
                     for i in sel.start..last {
-                        push_usage(&mut self.found.robtargets[i].usages, usage.clone());
+                        self.found.robtargets[i].usages.push(usage.clone());
                     }
-                    push_usage(&mut self.found.robtargets[last].usages, usage);
-                } else if self.found.decls[d].type_name == "robtarget" {
+                    self.found.robtargets[last].usages.push(usage);
+                } else if self.found.decls[d].type_name() == "robtarget" {
                     // An element of an array of names, by a literal index: the usage is the
                     // named data's (not every element's: that is quadratic in the array).
                     if let IndexRef::Literal(want) = index
@@ -2066,16 +2107,16 @@ impl<'a> Builder<'a> {
     /// Gives `usage` to every robtarget literal of declaration `d` (a whole-value use), or to
     /// the declaration itself when it has none (the task linker passes it on).
     fn attach_to_declaration(&mut self, d: usize, usage: Usage) {
-        if self.found.decls[d].type_name != "robtarget" {
+        if self.found.decls[d].type_name() != "robtarget" {
             return;
         }
         let sel = self.literals(d, List::Rob);
         if !sel.is_empty() {
             let last = sel.end - 1;
             for i in sel.start..last {
-                push_usage(&mut self.found.robtargets[i].usages, usage.clone());
+                self.found.robtargets[i].usages.push(usage.clone());
             }
-            push_usage(&mut self.found.robtargets[last].usages, usage);
+            self.found.robtargets[last].usages.push(usage);
         } else {
             self.found.declaration_usages.push((d, usage));
         }
@@ -2091,12 +2132,10 @@ impl<'a> Builder<'a> {
     ) {
         if let Some(d) = self.resolve(s, name_at, &st.routine) {
             let sel = self.select(self.literals(d, List::Rob), index, |i| {
-                self.found.robtargets[i].index.as_deref()
+                self.found.robtargets[i].index()
             });
             for i in sel {
-                if !self.found.robtargets[i].changes.contains(&change) {
-                    self.found.robtargets[i].changes.push(change.clone());
-                }
+                self.found.robtargets[i].add_change(&change);
             }
         }
     }
@@ -2148,7 +2187,7 @@ impl<'a> Builder<'a> {
                 let from_decl = self.resolve_name(s.text(st.start), routine);
                 let to_decl = self.resolve_name(s.text(rhs), routine);
                 let is_rt = |d: Option<usize>| {
-                    d.is_none_or(|d| self.found.decls[d].type_name == "robtarget")
+                    d.is_none_or(|d| self.found.decls[d].type_name() == "robtarget")
                 };
                 if is_rt(from_decl) && is_rt(to_decl) && (from_decl.is_some() || to_decl.is_some())
                 {
@@ -2317,7 +2356,7 @@ fn tooldata(
             num_item(&load.item(4))?,
             num_item(&load.item(5))?,
         ],
-        usages: Vec::new(),
+        usages: Usages::new(),
     })
 }
 
@@ -2349,7 +2388,7 @@ fn wobjdata(
         ufmec,
         uframe: pose(src, &agg.item(3))?,
         oframe: pose(src, &agg.item(4))?,
-        usages: Vec::new(),
+        usages: Usages::new(),
     })
 }
 

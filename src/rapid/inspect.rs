@@ -21,12 +21,12 @@ fn pose_json(p: &Pose) -> Value {
 
 fn usage_json(u: &Usage) -> Value {
     json!({
-        "instruction": &*u.instruction,
-        "line": u.line,
+        "instruction": u.instruction(),
+        "line": u.line(),
         "role": format!("{:?}", u.role),
-        "tool": u.tool.as_deref(),
-        "wobj": u.wobj.as_deref(),
-        "via": u.via.as_deref(),
+        "tool": u.tool(),
+        "wobj": u.wobj(),
+        "via": u.via(),
     })
 }
 
@@ -46,8 +46,8 @@ fn robtarget_json(program: &Program, t: &RobTarget) -> Value {
     json!({
         "kind": "robtarget",
         "name": t.name.as_deref(),
-        "index": t.index,
-        "member": t.member,
+        "index": t.index(),
+        "member": t.member(),
         "file": program.file(),
         "line": t.line,
         "column": t.column,
@@ -62,7 +62,7 @@ fn robtarget_json(program: &Program, t: &RobTarget) -> Value {
         },
         "quaternion_norm": t.quaternion_norm(),
         "uses": t.usages.iter().map(usage_json).collect::<Vec<_>>(),
-        "changes": t.changes.iter().map(|c| c.to_string()).collect::<Vec<_>>(),
+        "changes": t.changes().iter().map(|c| c.to_string()).collect::<Vec<_>>(),
         "warnings": program.warnings(t).iter().map(|w| w.to_string()).collect::<Vec<_>>(),
     })
 }
@@ -303,13 +303,13 @@ pub fn summary_line(program: &Program) -> String {
     let mut tools: Vec<&str> = Vec::new();
     let mut wobjs: Vec<&str> = Vec::new();
     for u in targets.iter().flat_map(|t| &t.usages) {
-        if let Some(t) = u.tool.as_deref()
+        if let Some(t) = u.tool()
             && !tools.contains(&t)
         {
             tools.push(t);
         }
-        let w = u.wobj.as_deref().unwrap_or("wobj0");
-        if u.tool.is_some() && !wobjs.contains(&w) {
+        let w = u.wobj().unwrap_or("wobj0");
+        if u.tool().is_some() && !wobjs.contains(&w) {
             wobjs.push(w);
         }
     }
@@ -319,7 +319,7 @@ pub fn summary_line(program: &Program) -> String {
         .iter()
         .filter(|t| !crate::compensation::program::connected_external_axes(t).is_empty())
         .count();
-    let changed = targets.iter().filter(|t| !t.changes.is_empty()).count();
+    let changed = targets.iter().filter(|t| !t.changes().is_empty()).count();
     let list = |v: &[&str]| {
         if v.is_empty() {
             "-".to_string()

@@ -105,8 +105,8 @@ pub enum Dim {
 pub struct Declaration {
     /// Name as written (shared with the robtargets it holds).
     pub name: Arc<str>,
-    /// Data type, lower-case (`robtarget`, `tooldata`, …).
-    pub type_name: std::borrow::Cow<'static, str>,
+    /// Data type, lower-case, shared by the declarations of one type ([`Declaration::type_name`]).
+    pub(crate) type_name: Arc<str>,
     /// CONST/PERS/VAR.
     pub storage: Storage,
     /// LOCAL/TASK/none.
@@ -116,23 +116,34 @@ pub struct Declaration {
     pub routine: Option<Arc<str>>,
     /// Array dimensions (empty for a scalar).
     pub dims: Box<[Dim]>,
-    /// Line of the name.
-    pub line: usize,
-    /// Span of the whole statement.
-    pub span: Span,
+    /// Line of the name ([`Declaration::line`]).
+    pub(crate) line: u32,
+    /// The whole statement, `u32` offsets ([`MAX_SOURCE_BYTES`]; [`Declaration::span`]).
+    pub(crate) start: u32,
+    pub(crate) end: u32,
 }
 
-/// A (tool, work object) pair of a target's moves, as written; a `None` work object is `wobj0`.
-pub type ToolWobj = (Option<Arc<str>>, Option<Arc<str>>);
-
-/// Pushes `usage` onto a target's usages. Most targets have one usage: the first push
-/// allocates room for exactly one (`Vec::push` would make room for four, ~700 bytes per
-/// target), later ones double as usual.
-pub(crate) fn push_usage(usages: &mut Vec<Usage>, usage: Usage) {
-    if usages.len() == usages.capacity() {
-        usages.reserve_exact(usages.len().max(1));
+impl Declaration {
+    /// Data type, lower-case (`robtarget`, `tooldata`, …).
+    pub fn type_name(&self) -> &str {
+        &self.type_name
     }
-    usages.push(usage);
+
+    /// Line of the name.
+    pub fn line(&self) -> usize {
+        self.line as usize
+    }
+
+    /// Span of the whole statement.
+    pub fn span(&self) -> Span {
+        Span::new(self.start as usize, self.end as usize)
+    }
+}
+
+/// `n` as a `u32` offset or line of a source (at most [`MAX_SOURCE_BYTES`] long, which the
+/// parser checks first); saturates rather than wraps all the same.
+pub(crate) fn narrow(n: usize) -> u32 {
+    u32::try_from(n).unwrap_or(u32::MAX)
 }
 
 /// Which argument of an instruction a target is.
@@ -161,35 +172,226 @@ impl TargetRole {
     }
 }
 
-/// One use of a target (or tool, work object) by an instruction.
+/// A (tool, work object) pair of a target's moves, as written; a `None` work object is `wobj0`.
+pub type ToolWobj = (Option<Arc<str>>, Option<Arc<str>>);
+
+/// What the usages of an instruction statement have in common: its name, tool, work object,
+/// the function a target is passed through, its literal displacement, the `ConfL\Off` in
+/// force and MultiMove synchronisation. The moves of a module mostly share one: the parser
+/// keeps one shared copy per distinct context ([`Usage`] holds it behind an [`Arc`]).
+#[derive(Debug, Clone)]
+pub(crate) struct UsageContext {
+    pub(crate) instruction: Arc<str>,
+    pub(crate) tool: Option<Arc<str>>,
+    pub(crate) wobj: Option<Arc<str>>,
+    pub(crate) via: Option<Arc<str>>,
+    pub(crate) displacement_mm: Option<[f64; 3]>,
+    pub(crate) conf_off_line: Option<u32>,
+    pub(crate) synchronised: bool,
+}
+
+impl UsageContext {
+    /// The displacement's bits: contexts compare and hash their numbers exactly.
+    fn displacement_bits(&self) -> Option<[u64; 3]> {
+        self.displacement_mm.map(|d| d.map(f64::to_bits))
+    }
+}
+
+impl PartialEq for UsageContext {
+    fn eq(&self, other: &Self) -> bool {
+        self.instruction == other.instruction
+            && self.tool == other.tool
+            && self.wobj == other.wobj
+            && self.via == other.via
+            && self.displacement_bits() == other.displacement_bits()
+            && self.conf_off_line == other.conf_off_line
+            && self.synchronised == other.synchronised
+    }
+}
+
+impl Eq for UsageContext {}
+
+impl std::hash::Hash for UsageContext {
+    fn hash<H: std::hash::Hasher>(&self, state: &mut H) {
+        self.instruction.hash(state);
+        self.tool.hash(state);
+        self.wobj.hash(state);
+        self.via.hash(state);
+        self.displacement_bits().hash(state);
+        self.conf_off_line.hash(state);
+        self.synchronised.hash(state);
+    }
+}
+
+/// The usages of a target (or a tool, a work object): a slice (`usages.len()`,
+/// `usages.iter()`, `usages[0]`). Most targets have exactly one, held in place: no heap block
+/// of its own per target.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Usages(UsagesRepr);
+
+/// No usage, one in place, or a vector of two or more (boxed: the enum is then as small as
+/// a [`Usage`], whose role leaves room for the variant's tag).
+#[derive(Debug, Clone, PartialEq)]
+enum UsagesRepr {
+    None,
+    One(Usage),
+    Many(Box<Vec<Usage>>),
+}
+
+impl Default for Usages {
+    fn default() -> Self {
+        Usages(UsagesRepr::None)
+    }
+}
+
+impl Usages {
+    /// No usage.
+    pub fn new() -> Usages {
+        Usages::default()
+    }
+
+    /// Appends `usage`. The first is held in place; from the second on they are in a vector
+    /// with room for exactly two, later ones double it as usual.
+    pub(crate) fn push(&mut self, usage: Usage) {
+        let old = std::mem::replace(&mut self.0, UsagesRepr::None);
+        self.0 = match old {
+            UsagesRepr::None => UsagesRepr::One(usage),
+            UsagesRepr::Many(mut v) => {
+                v.push(usage);
+                UsagesRepr::Many(v)
+            }
+            UsagesRepr::One(first) => {
+                let mut v = Vec::with_capacity(2);
+                v.push(first);
+                v.push(usage);
+                UsagesRepr::Many(Box::new(v))
+            }
+        };
+    }
+
+    /// The usages as a slice.
+    pub fn as_slice(&self) -> &[Usage] {
+        match &self.0 {
+            UsagesRepr::None => &[],
+            UsagesRepr::One(u) => std::slice::from_ref(u),
+            UsagesRepr::Many(v) => v,
+        }
+    }
+}
+
+impl std::ops::Deref for Usages {
+    type Target = [Usage];
+    fn deref(&self) -> &[Usage] {
+        self.as_slice()
+    }
+}
+
+impl<'u> IntoIterator for &'u Usages {
+    type Item = &'u Usage;
+    type IntoIter = std::slice::Iter<'u, Usage>;
+    fn into_iter(self) -> Self::IntoIter {
+        self.as_slice().iter()
+    }
+}
+
+impl From<Usage> for Usages {
+    fn from(u: Usage) -> Usages {
+        Usages(UsagesRepr::One(u))
+    }
+}
+
+impl From<Vec<Usage>> for Usages {
+    fn from(v: Vec<Usage>) -> Usages {
+        let mut u = Usages::new();
+        for x in v {
+            u.push(x);
+        }
+        u
+    }
+}
+
+/// One use of a target (or tool, work object) by an instruction. What the usages of a
+/// statement share (instruction, tool, work object, …) is held once per distinct combination
+/// in the program and read through the methods below.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Usage {
-    /// Instruction name as written (`MoveL`). The texts of a usage are shared by every
-    /// usage of the program that has the same one (one allocation per distinct text).
-    pub instruction: Arc<str>,
+    context: Arc<UsageContext>,
+    /// Span of the whole instruction statement (`u32` offsets: [`MAX_SOURCE_BYTES`]).
+    start: u32,
+    end: u32,
+    /// Line of the instruction.
+    line: u32,
     /// Which argument.
     pub role: TargetRole,
+}
+
+impl Usage {
+    /// A usage of the statement at `span` (first line `line`) with the shared `context`.
+    pub(crate) fn new(context: Arc<UsageContext>, role: TargetRole, line: usize, span: Span) -> Usage {
+        Usage {
+            context,
+            start: narrow(span.start),
+            end: narrow(span.end),
+            line: narrow(line),
+            role,
+        }
+    }
+
+    /// Instruction name as written (`MoveL`).
+    pub fn instruction(&self) -> &str {
+        &self.context.instruction
+    }
+
     /// Line of the instruction.
-    pub line: usize,
+    pub fn line(&self) -> usize {
+        self.line as usize
+    }
+
     /// Span of the whole instruction statement.
-    pub span: Span,
+    pub fn span(&self) -> Span {
+        Span::new(self.start as usize, self.end as usize)
+    }
+
     /// Tool argument text (`tool0`, `tGun{2}`), if found.
-    pub tool: Option<Arc<str>>,
+    pub fn tool(&self) -> Option<&str> {
+        self.context.tool.as_deref()
+    }
+
     /// `\WObj:=` argument text; `None` means `wobj0` (world).
-    pub wobj: Option<Arc<str>>,
+    pub fn wobj(&self) -> Option<&str> {
+        self.context.wobj.as_deref()
+    }
+
     /// Function the target is passed through (`Offs`, `RelTool`), if any.
-    pub via: Option<Arc<str>>,
+    pub fn via(&self) -> Option<&str> {
+        self.context.via.as_deref()
+    }
+
     /// The literal displacement `dx, dy, dz` (mm) of `Offs(p, dx, dy, dz)` or
-    /// `RelTool(p, dx, dy, dz)` (without `\Rx`/`\Ry`/`\Rz`); `None` when `via` is `None` or its
-    /// arguments are not plain numbers.
-    /// Boxed: few usages have one, and every usage would pay for the room.
-    pub displacement_mm: Option<Box<[f64; 3]>>,
-    /// Line of the `ConfL\Off` (linear and circular moves) or `ConfJ\Off` (joint moves) in force
-    /// at this instruction, read in source order within its routine: the controller then takes
-    /// the solution nearest the current joints and does not enforce the programmed confdata.
-    pub conf_off_line: Option<u32>,
+    /// `RelTool(p, dx, dy, dz)` (without `\Rx`/`\Ry`/`\Rz`); `None` when [`Usage::via`] is
+    /// `None` or its arguments are not plain numbers.
+    pub fn displacement_mm(&self) -> Option<&[f64; 3]> {
+        self.context.displacement_mm.as_ref()
+    }
+
+    /// Line of the `ConfL\Off` (linear and circular moves) or `ConfJ\Off` (joint moves) in
+    /// force at this instruction, read in source order within its routine: the controller then
+    /// takes the solution nearest the current joints and does not enforce the programmed
+    /// confdata.
+    pub fn conf_off_line(&self) -> Option<u32> {
+        self.context.conf_off_line
+    }
+
     /// The move is synchronised with other tasks (MultiMove `\ID:=`).
-    pub synchronised: bool,
+    pub fn synchronised(&self) -> bool {
+        self.context.synchronised
+    }
+
+    /// Tool and work object as the program's shared texts (`.cloned()` gives an owned
+    /// [`ToolWobj`] without copying a text).
+    pub fn tool_wobj(&self) -> (Option<&Arc<str>>, Option<&Arc<str>>) {
+        (self.context.tool.as_ref(), self.context.wobj.as_ref())
+    }
 }
 
 /// A flow of usages between named data of a task, read from the source: whatever move uses
@@ -290,10 +492,10 @@ pub struct RobTarget {
     /// Declared name (`None` for an inline literal in an instruction or expression), shared
     /// with its [`Declaration`] (one allocation per name).
     pub name: Option<Arc<str>>,
-    /// 1-based array index path for an element of an array declaration.
-    pub index: Option<Box<[usize]>>,
-    /// 1-based component path inside a RECORD (non-robtarget) declaration that embeds it.
-    pub member: Option<Box<[usize]>>,
+    /// Array index, RECORD member path and run-time changes, which most targets do not
+    /// have: boxed, so that those pay 8 bytes for them ([`RobTarget::index`],
+    /// [`RobTarget::member`], [`RobTarget::changes`]).
+    rare: Option<Box<RareParts>>,
     /// Index into [`Program::declarations`] of the declaration holding the literal.
     pub declaration: Option<usize>,
     /// Span of the whole literal `[...]`.
@@ -307,18 +509,80 @@ pub struct RobTarget {
     /// again from the literal's text when needed ([`Program::number_spans`]).
     pub(crate) values: [f64; 17],
     /// Instructions that use this literal.
-    pub usages: Vec<Usage>,
-    /// Run-time changes of the target.
-    pub changes: Vec<RuntimeChange>,
+    pub usages: Usages,
     /// Number of references to the name outside declarations (0 = unused).
     pub references: usize,
 }
 
+/// The parts of a [`RobTarget`] most targets do not have.
+#[derive(Debug, Clone, PartialEq, Default)]
+struct RareParts {
+    index: Option<Box<[usize]>>,
+    member: Option<Box<[usize]>>,
+    changes: Vec<RuntimeChange>,
+}
+
 impl RobTarget {
+    /// A target of `values` written at `span` (`line`, `column` of its `[`), with no usage,
+    /// reference or run-time change yet.
+    #[allow(clippy::too_many_arguments)]
+    pub(crate) fn new(
+        name: Option<Arc<str>>,
+        index: Option<Box<[usize]>>,
+        member: Option<Box<[usize]>>,
+        declaration: Option<usize>,
+        span: Span,
+        line: usize,
+        column: usize,
+        values: [f64; 17],
+    ) -> RobTarget {
+        let rare = (index.is_some() || member.is_some()).then(|| {
+            Box::new(RareParts {
+                index,
+                member,
+                changes: Vec::new(),
+            })
+        });
+        RobTarget {
+            name,
+            rare,
+            declaration,
+            span,
+            line,
+            column,
+            values,
+            usages: Usages::new(),
+            references: 0,
+        }
+    }
+
+    /// 1-based array index path for an element of an array declaration.
+    pub fn index(&self) -> Option<&[usize]> {
+        self.rare.as_ref().and_then(|r| r.index.as_deref())
+    }
+
+    /// 1-based component path inside a RECORD (non-robtarget) declaration that embeds it.
+    pub fn member(&self) -> Option<&[usize]> {
+        self.rare.as_ref().and_then(|r| r.member.as_deref())
+    }
+
+    /// Run-time changes of the target, in the order found.
+    pub fn changes(&self) -> &[RuntimeChange] {
+        self.rare.as_ref().map_or(&[], |r| &r.changes)
+    }
+
+    /// Records a run-time change (once: a change already recorded is not added again).
+    pub(crate) fn add_change(&mut self, change: &RuntimeChange) {
+        let rare = self.rare.get_or_insert_with(Box::default);
+        if !rare.changes.contains(change) {
+            rare.changes.push(change.clone());
+        }
+    }
+
     /// `name`, `name{i,j}` or `<inline>` for messages and tables.
     pub fn label(&self) -> String {
         let base = self.name.as_deref().unwrap_or("<inline>").to_string();
-        match &self.index {
+        match self.index() {
             Some(ix) => {
                 let parts: Vec<String> = ix.iter().map(usize::to_string).collect();
                 format!("{base}{{{}}}", parts.join(","))
@@ -374,7 +638,7 @@ impl RobTarget {
     /// a `None` wobj means `wobj0`.
     pub fn tool_wobj_pairs(&self) -> Vec<ToolWobj> {
         // Usually every move uses one pair: say so without lowercasing every name.
-        let same = |a: &Option<Arc<str>>, b: &Option<Arc<str>>| match (a, b) {
+        let same = |a: Option<&str>, b: Option<&str>| match (a, b) {
             (Some(a), Some(b)) => a.eq_ignore_ascii_case(b),
             (None, None) => true,
             _ => false,
@@ -385,17 +649,18 @@ impl RobTarget {
             Some(first)
                 if motions
                     .clone()
-                    .all(|u| same(&u.tool, &first.tool) && same(&u.wobj, &first.wobj)) =>
+                    .all(|u| same(u.tool(), first.tool()) && same(u.wobj(), first.wobj())) =>
             {
-                return vec![(first.tool.clone(), first.wobj.clone())];
+                let (t, w) = first.tool_wobj();
+                return vec![(t.cloned(), w.cloned())];
             }
             Some(_) => {}
         }
         let mut pairs: Vec<ToolWobj> = Vec::new();
         for u in self.usages.iter().filter(|u| u.role.is_motion()) {
             let key = (
-                u.tool.as_ref().map(|t| t.to_ascii_lowercase()),
-                u.wobj.as_ref().map(|w| w.to_ascii_lowercase()),
+                u.tool().map(|t| t.to_ascii_lowercase()),
+                u.wobj().map(|w| w.to_ascii_lowercase()),
             );
             let seen = pairs.iter().any(|(t, w)| {
                 (
@@ -404,7 +669,8 @@ impl RobTarget {
                 ) == key
             });
             if !seen {
-                pairs.push((u.tool.clone(), u.wobj.clone()));
+                let (t, w) = u.tool_wobj();
+                pairs.push((t.cloned(), w.cloned()));
             }
         }
         pairs
@@ -430,7 +696,7 @@ pub struct JointTarget {
     /// External axes.
     pub extax: [Num; 6],
     /// Instructions that use it.
-    pub usages: Vec<Usage>,
+    pub usages: Usages,
     /// References outside declarations.
     pub references: usize,
 }
@@ -470,7 +736,7 @@ pub struct ToolData {
     /// Inertia ix, iy, iz.
     pub inertia: [Num; 3],
     /// Instructions using it as their tool.
-    pub usages: Vec<Usage>,
+    pub usages: Usages,
 }
 
 /// A declared `wobjdata [robhold,ufprog,"ufmec",[[uframe]],[[oframe]]]`.
@@ -497,7 +763,7 @@ pub struct WobjData {
     /// Object frame in the user frame.
     pub oframe: Pose,
     /// Instructions using it as `\WObj`.
-    pub usages: Vec<Usage>,
+    pub usages: Usages,
 }
 
 /// `MODULE name (attributes)`.
@@ -718,7 +984,7 @@ impl Program {
     /// Adds a usage to a robtarget literal (the task linker, [`crate::rapid::task`]).
     pub(crate) fn add_usage(&mut self, target: usize, usage: Usage) {
         if let Some(t) = self.robtargets.get_mut(target) {
-            push_usage(&mut t.usages, usage);
+            t.usages.push(usage);
         }
     }
 
@@ -776,16 +1042,16 @@ impl Program {
                     .collect(),
             });
         }
-        for c in &target.changes {
+        for c in target.changes() {
             w.push(Warning::ModifiedAtRunTime(c.clone()));
         }
         for u in &target.usages {
-            if let Some(via) = &u.via {
+            if let Some(via) = u.via() {
                 let c = RuntimeChange::Offset {
                     function: via.to_string(),
-                    line: u.line,
+                    line: u.line(),
                 };
-                if !target.changes.contains(&c) {
+                if !target.changes().contains(&c) {
                     w.push(Warning::ModifiedAtRunTime(c));
                 }
             }
@@ -816,13 +1082,121 @@ impl Program {
 mod tests {
     use super::*;
 
-    /// The sizes that make a parsed program about 2× its source on a module of declared
+    /// The sizes that make a parsed program about 2.2× its source on a module of declared
     /// targets (one declaration and one move each): a target's 17 numbers without their spans,
-    /// `u32` line starts, one name allocation shared by the target and its declaration.
+    /// `u32` line starts, one name allocation shared by the target and its declaration, its
+    /// one usage held in place (no heap block per target) with the instruction's context
+    /// shared, the rare parts (index, member, changes) boxed.
     #[test]
     fn a_target_and_its_declaration_stay_small() {
-        assert_eq!(std::mem::size_of::<RobTarget>(), 288);
-        assert_eq!(std::mem::size_of::<Declaration>(), 104);
-        assert_eq!(std::mem::size_of::<Usage>(), 112);
+        assert_eq!(std::mem::size_of::<Usage>(), 24);
+        assert_eq!(std::mem::size_of::<Usages>(), 24);
+        assert_eq!(std::mem::size_of::<RobTarget>(), 240);
+        assert_eq!(std::mem::size_of::<Declaration>(), 80);
+    }
+
+    fn usage(context: &Arc<UsageContext>, line: usize) -> Usage {
+        Usage::new(context.clone(), TargetRole::ToPoint, line, Span::new(line * 10, line * 10 + 5))
+    }
+
+    /// `Usages` holds none, one in place, then a vector, in the order pushed.
+    #[test]
+    fn usages_keep_their_order_from_one_to_many() {
+        let c = Arc::new(UsageContext {
+            instruction: Arc::from("MoveL"),
+            tool: Some(Arc::from("tool0")),
+            wobj: None,
+            via: None,
+            displacement_mm: None,
+            conf_off_line: None,
+            synchronised: false,
+        });
+        let mut u = Usages::new();
+        assert!(u.is_empty());
+        for line in 1..=5 {
+            u.push(usage(&c, line));
+            let lines: Vec<usize> = u.iter().map(Usage::line).collect();
+            assert_eq!(lines, (1..=line).collect::<Vec<_>>());
+        }
+        assert_eq!(u[4].span(), Span::new(50, 55));
+        assert_eq!(Usages::from(vec![usage(&c, 7), usage(&c, 8)]).len(), 2);
+    }
+
+    /// The moves of a program share one context per distinct (instruction, tool, work object,
+    /// function, displacement, `ConfL\Off`, `\ID`), and each usage answers as its own
+    /// statement reads.
+    #[test]
+    fn shared_usage_contexts_answer_as_each_statement_reads() {
+        let rt = "[[1,2,3],[1,0,0,0],[0,0,0,0],[9E9,9E9,9E9,9E9,9E9,9E9]]";
+        let src = format!(
+            "MODULE M\n  CONST robtarget pA:={rt};\n  CONST robtarget pB:={rt};\n  \
+             PROC main()\n    MoveL pA, v100, z10, tool0;\n    MoveL pB, v100, z10, tool0;\n    \
+             MoveL pA, v100, z10, tGun\\WObj:=wTable;\n    MoveJ pB, v100, z10, tool0;\n    \
+             MoveL Offs(pA, 1, 2, 3), v100, z10, tool0;\n    \
+             MoveL Offs(pB, 1, 2, 3), v100, z10, tool0;\n    \
+             MoveL Offs(pB, 1, 2, 4), v100, z10, tool0;\n    ConfL\\Off;\n    \
+             MoveL pA, v100, z10, tool0;\n    MoveL pB\\ID:=10, v100, z10, tool0;\n  \
+             ENDPROC\nENDMODULE\n"
+        );
+        let p = crate::rapid::parse("m.mod", src.into_bytes()).expect("parses");
+        let [a, b] = p.robtargets() else {
+            panic!("two targets, got {}", p.robtargets().len())
+        };
+        type Read<'u> = (
+            usize,
+            &'u str,
+            Option<&'u str>,
+            Option<&'u str>,
+            Option<&'u str>,
+            Option<[f64; 3]>,
+            Option<u32>,
+            bool,
+        );
+        fn read(u: &Usage) -> Read<'_> {
+            (
+                u.line(),
+                u.instruction(),
+                u.tool(),
+                u.wobj(),
+                u.via(),
+                u.displacement_mm().copied(),
+                u.conf_off_line(),
+                u.synchronised(),
+            )
+        }
+        let t0 = Some("tool0");
+        let d123 = Some([1.0, 2.0, 3.0]);
+        assert_eq!(
+            a.usages.iter().map(read).collect::<Vec<_>>(),
+            [
+                (5, "MoveL", t0, None, None, None, None, false),
+                (7, "MoveL", Some("tGun"), Some("wTable"), None, None, None, false),
+                (9, "MoveL", t0, None, Some("Offs"), d123, None, false),
+                (13, "MoveL", t0, None, None, None, Some(12), false),
+            ]
+        );
+        assert_eq!(
+            b.usages.iter().map(read).collect::<Vec<_>>(),
+            [
+                (6, "MoveL", t0, None, None, None, None, false),
+                (8, "MoveJ", t0, None, None, None, None, false),
+                (10, "MoveL", t0, None, Some("Offs"), d123, None, false),
+                (11, "MoveL", t0, None, Some("Offs"), Some([1.0, 2.0, 4.0]), None, false),
+                (14, "MoveL", t0, None, None, None, Some(12), true),
+            ]
+        );
+        let shared = |x: &Usage, y: &Usage| Arc::ptr_eq(&x.context, &y.context);
+        // Lines 5 and 6: one context; 9 and 10 (same Offs displacement): one context.
+        assert!(shared(&a.usages[0], &b.usages[0]));
+        assert!(shared(&a.usages[2], &b.usages[2]));
+        // Every other pair differs in something, and holds its own.
+        assert!(!shared(&a.usages[0], &a.usages[1]));
+        assert!(!shared(&a.usages[0], &b.usages[1]));
+        assert!(!shared(&b.usages[2], &b.usages[3]));
+        assert!(!shared(&a.usages[0], &a.usages[3]));
+        assert!(!shared(&a.usages[3], &b.usages[4]));
+        // Each usage still has its own statement's span.
+        assert_ne!(a.usages[0].span(), b.usages[0].span());
+        assert_eq!(p.text(a.usages[0].span()), "MoveL pA, v100, z10, tool0;");
     }
 }

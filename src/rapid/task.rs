@@ -129,7 +129,7 @@ pub fn link(programs: &mut [Program]) -> LinkReport {
                     None => {
                         report
                             .undeclared
-                            .push((p.file().to_string(), name.to_string(), u.line));
+                            .push((p.file().to_string(), name.to_string(), u.line()));
                         kept.push(name, u);
                     }
                 }
@@ -230,14 +230,14 @@ pub fn link(programs: &mut [Program]) -> LinkReport {
 /// Two usages are the same one when they come from the same instruction statement (line,
 /// span, text) and the target has the same role in it.
 fn same_usage(a: &Usage, b: &Usage) -> bool {
-    a.line == b.line
-        && a.span == b.span
+    a.line() == b.line()
+        && a.span() == b.span()
         && a.role == b.role
-        && a.instruction == b.instruction
-        && a.tool == b.tool
-        && a.wobj == b.wobj
-        && a.via == b.via
-        && a.conf_off_line == b.conf_off_line
+        && a.instruction() == b.instruction()
+        && a.tool() == b.tool()
+        && a.wobj() == b.wobj()
+        && a.via() == b.via()
+        && a.conf_off_line() == b.conf_off_line()
 }
 
 /// A usage's statement and role as [`UsagePool`]'s key: line, span start and end, role. The
@@ -247,9 +247,9 @@ type Key = (u32, u32, u32, super::model::TargetRole);
 
 fn key(u: &Usage) -> Key {
     (
-        u.line as u32,
-        u.span.start as u32,
-        u.span.end as u32,
+        u.line() as u32,
+        u.span().start as u32,
+        u.span().end as u32,
         u.role,
     )
 }
