@@ -228,14 +228,11 @@ fn sample_cell_model() {
         only(&p, "pPath{1}").usages[0].role,
         rapid::TargetRole::CirPoint
     );
-    assert_eq!(
-        only(&p, "pPath{3}").usages[0].wobj(),
-        Some("wTable")
-    );
+    assert_eq!(only(&p, "pPath{3}").usages[0].wobj(), Some("wTable"));
     assert_eq!(p.tools().len(), 2);
     assert_eq!(p.tool("tgun").map(|t| t.usages.len()), Some(7));
     assert_eq!(p.wobj("wTable").map(|w| w.ufprog), Some(true));
-    assert_eq!(&*p.jointtargets()[0].usages[0].instruction(), "MoveAbsJ");
+    assert_eq!(p.jointtargets()[0].usages[0].instruction(), "MoveAbsJ");
     let d = p
         .declarations()
         .iter()

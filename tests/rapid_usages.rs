@@ -13,14 +13,7 @@ fn compact_if_moves_are_usages() {
     let uses: Vec<(&str, Option<&str>, Option<&str>, usize)> = a
         .usages
         .iter()
-        .map(|u| {
-            (
-                u.instruction(),
-                u.tool(),
-                u.wobj(),
-                u.line(),
-            )
-        })
+        .map(|u| (u.instruction(), u.tool(), u.wobj(), u.line()))
         .collect();
     assert_eq!(
         uses,

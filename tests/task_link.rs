@@ -68,7 +68,11 @@ fn snakes_and_ladders_targets_are_reached_through_arrays_and_assignments() {
     }
     // Position7 is reached only through PickPositions{…} and an assignment.
     let p7 = targets.iter().find(|t| t.label() == "Position7").unwrap();
-    assert!(p7.usages.iter().all(|u| u.instruction().starts_with("Move")));
+    assert!(
+        p7.usages
+            .iter()
+            .all(|u| u.instruction().starts_with("Move"))
+    );
 }
 
 #[test]

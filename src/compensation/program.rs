@@ -872,7 +872,8 @@ pub(crate) fn resolve(
             Status::Failed,
             format!(
                 "{} at line {} is a synchronised MultiMove move (\\ID): coordinated robots are not supported; not compensated",
-                u.instruction(), u.line()
+                u.instruction(),
+                u.line()
             ),
         ));
     }

@@ -235,6 +235,8 @@ pub struct Usages(UsagesRepr);
 enum UsagesRepr {
     None,
     One(Usage),
+    // Boxed on purpose: a bare vector (24 bytes) would not fit beside the tag in 24 bytes.
+    #[allow(clippy::box_collection)]
     Many(Box<Vec<Usage>>),
 }
 
@@ -260,12 +262,7 @@ impl Usages {
                 v.push(usage);
                 UsagesRepr::Many(v)
             }
-            UsagesRepr::One(first) => {
-                let mut v = Vec::with_capacity(2);
-                v.push(first);
-                v.push(usage);
-                UsagesRepr::Many(Box::new(v))
-            }
+            UsagesRepr::One(first) => UsagesRepr::Many(Box::new(vec![first, usage])),
         };
     }
 
@@ -327,7 +324,12 @@ pub struct Usage {
 
 impl Usage {
     /// A usage of the statement at `span` (first line `line`) with the shared `context`.
-    pub(crate) fn new(context: Arc<UsageContext>, role: TargetRole, line: usize, span: Span) -> Usage {
+    pub(crate) fn new(
+        context: Arc<UsageContext>,
+        role: TargetRole,
+        line: usize,
+        span: Span,
+    ) -> Usage {
         Usage {
             context,
             start: narrow(span.start),
@@ -1096,7 +1098,12 @@ mod tests {
     }
 
     fn usage(context: &Arc<UsageContext>, line: usize) -> Usage {
-        Usage::new(context.clone(), TargetRole::ToPoint, line, Span::new(line * 10, line * 10 + 5))
+        Usage::new(
+            context.clone(),
+            TargetRole::ToPoint,
+            line,
+            Span::new(line * 10, line * 10 + 5),
+        )
     }
 
     /// `Usages` holds none, one in place, then a vector, in the order pushed.
@@ -1170,7 +1177,16 @@ mod tests {
             a.usages.iter().map(read).collect::<Vec<_>>(),
             [
                 (5, "MoveL", t0, None, None, None, None, false),
-                (7, "MoveL", Some("tGun"), Some("wTable"), None, None, None, false),
+                (
+                    7,
+                    "MoveL",
+                    Some("tGun"),
+                    Some("wTable"),
+                    None,
+                    None,
+                    None,
+                    false
+                ),
                 (9, "MoveL", t0, None, Some("Offs"), d123, None, false),
                 (13, "MoveL", t0, None, None, None, Some(12), false),
             ]
@@ -1181,7 +1197,16 @@ mod tests {
                 (6, "MoveL", t0, None, None, None, None, false),
                 (8, "MoveJ", t0, None, None, None, None, false),
                 (10, "MoveL", t0, None, Some("Offs"), d123, None, false),
-                (11, "MoveL", t0, None, Some("Offs"), Some([1.0, 2.0, 4.0]), None, false),
+                (
+                    11,
+                    "MoveL",
+                    t0,
+                    None,
+                    Some("Offs"),
+                    Some([1.0, 2.0, 4.0]),
+                    None,
+                    false
+                ),
                 (14, "MoveL", t0, None, None, None, Some(12), true),
             ]
         );
