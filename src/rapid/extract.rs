@@ -90,6 +90,9 @@ fn build_with(
         // declarations, so that they are not copied as the vector doubles (a large block's
         // untouched pages take no memory, and what is not used is given back at the end).
         b.found.decls.reserve(brackets / 5);
+        // And as many names (h20c): the table never grows, which would hash every name
+        // again, reading it from a source too large for the caches.
+        b.names.ends.reserve(brackets / 5);
         // One statement at a time (or a few: what lies between two top-level
         // `;`): no token stream of the whole file is kept. Declarations are
         // read at once; the other statements (moves, assignments) are kept as
