@@ -554,16 +554,7 @@ fn fixed_by_integers(v: f64, decimals: usize) -> Option<(EditText, f64)> {
     let mut buf = [0u8; 32];
     let mut p = buf.len();
     if frac_part != 0 {
-        let (mut rest, mut used) = (frac_part, decimals);
-        // Fewer than `decimals` trailing zeros, since 0 < frac_part < 10^decimals.
-        while rest % 100 == 0 {
-            rest /= 100;
-            used -= 2;
-        }
-        if rest % 10 == 0 {
-            rest /= 10;
-            used -= 1;
-        }
+        let (mut rest, used) = significant_decimals(frac_part, decimals);
         for _ in 0..used / 2 {
             p -= 2;
             let d = 2 * (rest % 100) as usize;
@@ -601,6 +592,24 @@ fn fixed_by_integers(v: f64, decimals: usize) -> Option<(EditText, f64)> {
     Some((text, written))
 }
 
+/// The decimals `frac_part` (`0 < frac_part < 10^decimals`) without their trailing zeros, and
+/// how many digits are left: what [`fixed_by_integers`] and [`inline_digits`] write after the
+/// point.
+#[inline]
+fn significant_decimals(frac_part: u64, decimals: usize) -> (u64, usize) {
+    let (mut rest, mut used) = (frac_part, decimals);
+    // Fewer than `decimals` trailing zeros, since 0 < frac_part < 10^decimals.
+    while rest % 100 == 0 {
+        rest /= 100;
+        used -= 2;
+    }
+    if rest % 10 == 0 {
+        rest /= 10;
+        used -= 1;
+    }
+    (rest, used)
+}
+
 /// 10^k for k = 0..=16 (integer parts are below 2^53 < 10^16).
 const POW10_INT: [u64; 17] = {
     let mut t = [1u64; 17];
@@ -626,16 +635,7 @@ fn inline_digits(sign: bool, int_part: u64, frac_part: u64, decimals: usize) -> 
     let mut w: u128 = 0;
     let mut len = 0;
     if frac_part != 0 {
-        let (mut rest, mut used) = (frac_part, decimals);
-        // Fewer than `decimals` trailing zeros, since 0 < frac_part < 10^decimals.
-        while rest % 100 == 0 {
-            rest /= 100;
-            used -= 2;
-        }
-        if rest % 10 == 0 {
-            rest /= 10;
-            used -= 1;
-        }
+        let (mut rest, used) = significant_decimals(frac_part, decimals);
         for _ in 0..used / 2 {
             w = (w << 16) | pair(rest % 100);
             rest /= 100;
