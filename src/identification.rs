@@ -494,6 +494,16 @@ impl<'a> RowEvaluator<'a> {
         self.problem.row_joints(&self.params, i)
     }
 
+    /// Row `i`'s position Jacobian in the end frame into `row` (cleared and sized to 3 rows of
+    /// `stride`), for the joints `q` (the row's), and the end's pose
+    /// ([`PreparedChain::end_frame_position_jacobian`]).
+    fn end_frame_row(&self, i: usize, q: &[f64], row: &mut Vec<f64>, stride: usize) -> Pose {
+        row.clear();
+        row.resize(3 * stride, 0.0);
+        self.chain(i)
+            .end_frame_position_jacobian(q, self.row_sin_cos(i), row, stride)
+    }
+
     /// The sines and cosines of row `i`'s joints, when the joints do not depend on the
     /// parameters (no compliance terms).
     #[inline]
@@ -684,14 +694,7 @@ impl PoseProblem<'_> {
                     }
                     i += LANES;
                 } else {
-                    row.clear();
-                    row.resize(3 * nt, 0.0);
-                    let chain = ev.chain(i).end_frame_position_jacobian(
-                        &self.joints[i],
-                        ev.row_sin_cos(i),
-                        &mut row,
-                        nt,
-                    );
+                    let chain = ev.end_frame_row(i, &self.joints[i], &mut row, nt);
                     emit!(i, |e: usize| row[e], chain);
                     i += 1;
                 }
@@ -1216,14 +1219,7 @@ pub(crate) fn fold_normal_equations(
             for i in (0..problem.joints.len()).filter(|&i| fold_of[i] == f) {
                 // The columns in the end frame (as `for_each_row_in`): the residuals rotated
                 // into it by the fold's registration and the end's orientation.
-                row.clear();
-                row.resize(3 * nt, 0.0);
-                let chain = ev.chain(i).end_frame_position_jacobian(
-                    &problem.joints[i],
-                    ev.row_sin_cos(i),
-                    &mut row,
-                    nt,
-                );
+                let chain = ev.end_frame_row(i, &problem.joints[i], &mut row, nt);
                 let pose = problem.pre.compose(&chain);
                 let back = pose.r.transpose();
                 for (h, uh) in u.iter_mut().enumerate() {
@@ -1845,22 +1841,14 @@ mod exact_qr {
     /// added pairwise (0+4, 1+5, 2+6, 3+7) into a sum from zero, then the tail one by one.
     #[inline(always)]
     pub(super) fn dot(a: &[f64], b: &[f64]) -> f64 {
-        let n = a.len();
-        let b = &b[..n];
-        let mut acc = [0.0f64; 8];
-        let (ca, cb) = (a.chunks_exact(8), b.chunks_exact(8));
-        let (ra, rb) = (ca.remainder(), cb.remainder());
-        for (x, y) in ca.zip(cb) {
-            for j in 0..8 {
-                acc[j] += x[j] * y[j];
-            }
-        }
+        let b = &b[..a.len()];
+        let (acc, tail) = super::lane_sums(a, b);
         let mut res = 0.0;
         res += acc[0] + acc[4];
         res += acc[1] + acc[5];
         res += acc[2] + acc[6];
         res += acc[3] + acc[7];
-        for (x, y) in ra.iter().zip(rb) {
+        for (x, y) in a[tail..].iter().zip(&b[tail..]) {
             res += x * y;
         }
         res
@@ -1950,21 +1938,29 @@ mod exact_qr {
     }
 }
 
+/// The products of `a · b` (of one length) over its leading multiples of 8 in eight partial
+/// sums, lane `j` adding those at indices `j`, `j + 8`, … in order, and where the tail after
+/// them starts. Both dot products add the lanes from here, each in its own order: [`dot`]
+/// as a tree, [`exact_qr::dot`] as nalgebra does (its bits are the analysis's).
+#[inline(always)]
+fn lane_sums(a: &[f64], b: &[f64]) -> ([f64; 8], usize) {
+    let mut acc = [0.0f64; 8];
+    for (x, y) in a.chunks_exact(8).zip(b.chunks_exact(8)) {
+        for j in 0..8 {
+            acc[j] += x[j] * y[j];
+        }
+    }
+    (acc, a.len() - a.len() % 8)
+}
+
 /// `a · b` with eight partial sums (a sequential sum cannot use SIMD lanes).
 #[inline]
 fn dot(a: &[f64], b: &[f64]) -> f64 {
     let n = a.len().min(b.len());
     let (a, b) = (&a[..n], &b[..n]);
-    let mut acc = [0.0f64; 8];
-    let (ca, cb) = (a.chunks_exact(8), b.chunks_exact(8));
-    let (ra, rb) = (ca.remainder(), cb.remainder());
-    for (x, y) in ca.zip(cb) {
-        for k in 0..8 {
-            acc[k] += x[k] * y[k];
-        }
-    }
+    let (acc, at) = lane_sums(a, b);
     let mut tail = 0.0;
-    for (x, y) in ra.iter().zip(rb) {
+    for (x, y) in a[at..].iter().zip(&b[at..]) {
         tail += x * y;
     }
     ((acc[0] + acc[4]) + (acc[1] + acc[5])) + ((acc[2] + acc[6]) + (acc[3] + acc[7])) + tail

@@ -481,10 +481,11 @@ impl<'a> Frames<'a> {
         };
         for t in program.robtargets() {
             for u in t.usages.iter().filter(|u| u.role.is_motion()) {
-                if let (Some(n), _) = u.tool_wobj() {
+                let (tool, wobj) = u.tool_wobj();
+                if let Some(n) = tool {
                     add(&mut tool_names, n);
                 }
-                if let (_, Some(n)) = u.tool_wobj() {
+                if let Some(n) = wobj {
                     add(&mut wobj_names, n);
                 }
             }

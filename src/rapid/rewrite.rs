@@ -275,44 +275,43 @@ where
 /// must lie inside `src` and must not overlap (two empty insertions at the
 /// same offset are also rejected).
 pub fn apply_edits(src: &[u8], edits: &[Edit]) -> Result<Vec<u8>, RapidError> {
-    let key = |e: &Edit| (e.start, e.end);
-    // Edits of the targets in source order come sorted: then no sorted copy is made.
-    if edits.is_sorted_by_key(key) {
-        if on_threads(src) {
-            return apply_sorted_on_threads(src, edits.chunks(REWRITE_PIECE_EDITS).collect());
-        }
-        return apply_sorted(src, edits.iter());
-    }
-    let mut sorted: Vec<&Edit> = edits.iter().collect();
-    sorted.sort_by_key(|e| key(e));
-    apply_sorted(src, sorted.into_iter())
+    apply_in_lists(src, &[edits])
 }
 
 /// [`apply_edits`] of edits kept in lists ([`Edits`]).
 pub fn apply_edit_lists(src: &[u8], edits: &Edits) -> Result<Vec<u8>, RapidError> {
+    let lists: Vec<&[Edit]> = edits.chunks().iter().map(Vec::as_slice).collect();
+    apply_in_lists(src, &lists)
+}
+
+/// [`apply_edits`] of the edits of consecutive `lists`, in that order. Edits of the targets in
+/// source order come sorted: then they are written from the lists as they are (on the rayon
+/// pool for a large source); else from a sorted copy.
+fn apply_in_lists(src: &[u8], lists: &[&[Edit]]) -> Result<Vec<u8>, RapidError> {
     let key = |e: &Edit| (e.start, e.end);
-    if edits.iter().is_sorted_by_key(key) {
+    if lists.iter().flat_map(|l| l.iter()).is_sorted_by_key(key) {
         if on_threads(src) {
-            let pieces = edits
-                .chunks()
+            let pieces = lists
                 .iter()
-                .flat_map(|list| list.chunks(REWRITE_PIECE_EDITS))
+                .flat_map(|l| l.chunks(REWRITE_PIECE_EDITS))
                 .collect();
             return apply_sorted_on_threads(src, pieces);
         }
-        return apply_sorted_lists(src, edits.chunks().iter().map(Vec::as_slice));
+        return apply_sorted_lists(src, lists.iter().copied());
     }
-    let mut sorted: Vec<&Edit> = edits.iter().collect();
-    sorted.sort_by_key(|e| key(e));
-    apply_sorted(src, sorted.into_iter())
+    let mut sorted = lists.concat();
+    sorted.sort_by_key(key);
+    apply_sorted_lists(src, std::iter::once(sorted.as_slice()))
 }
 
-/// [`apply_sorted`] of sorted edits in consecutive lists: the same checks and bytes, each
-/// list walked as a slice (one iterator over them all cost 16 % more instructions).
+/// [`apply_edits`] of sorted edits in consecutive lists, in one pass: each edit checked after
+/// the one before it ([`check_next`]), each list walked as a slice (one iterator over them all
+/// cost 16 % more instructions).
 fn apply_sorted_lists<'e>(
     src: &[u8],
     lists: impl Iterator<Item = &'e [Edit]> + Clone,
 ) -> Result<Vec<u8>, RapidError> {
+    // Exactly the output's length when the edits are valid (each replaces its span).
     let (mut added, mut removed) = (0usize, 0usize);
     for list in lists.clone() {
         for e in list {
@@ -348,8 +347,7 @@ fn on_threads(src: &[u8]) -> bool {
     src.len() >= PARALLEL_REWRITE_BYTES && rayon::current_num_threads() > 1
 }
 
-/// The edit `e` lies in `src` and after `prev` (the checks of [`apply_sorted`], in the same
-/// order, with the same errors).
+/// The edit `e` lies in `src` and after `prev`: the checks of a rewrite, edit by edit.
 fn check_next(src: &[u8], e: &Edit, prev: Option<Span>) -> Result<Span, RapidError> {
     let span = e.span();
     if span.start > span.end || span.end > src.len() {
@@ -369,11 +367,11 @@ fn check_next(src: &[u8], e: &Edit, prev: Option<Span>) -> Result<Span, RapidErr
     Ok(span)
 }
 
-/// [`apply_sorted`] of the consecutive `pieces` of the sorted edits on the rayon pool: all
+/// [`apply_sorted_lists`] of the consecutive `pieces` of the sorted edits on the rayon pool: all
 /// edits checked in order first (the same error as in one pass), each piece's output length
 /// computed, and the pieces written side by side into disjoint parts of the output, each
 /// from the end of the previous piece's last edit (byte 0 for the first) to the end of its
-/// own last edit (the end of `src` for the last piece). The same bytes as [`apply_sorted`].
+/// own last edit (the end of `src` for the last piece). The same bytes as [`apply_sorted_lists`].
 fn apply_sorted_on_threads(src: &[u8], pieces: Vec<&[Edit]>) -> Result<Vec<u8>, RapidError> {
     use rayon::prelude::*;
     let mut prev: Option<Span> = None;
@@ -420,32 +418,6 @@ fn apply_sorted_on_threads(src: &[u8], pieces: Vec<&[Edit]>) -> Result<Vec<u8>, 
         }
         put(&src[pos..to]);
     });
-    Ok(out)
-}
-
-/// [`apply_edits`] of edits that come sorted by span.
-fn apply_sorted<'e>(
-    src: &[u8],
-    sorted: impl Iterator<Item = &'e Edit> + Clone,
-) -> Result<Vec<u8>, RapidError> {
-    // Exactly the output's length when the edits are valid (each replaces its span).
-    let (added, removed) = sorted.clone().fold((0usize, 0usize), |(a, r), e| {
-        (
-            a + e.text.as_bytes().len(),
-            r + e.end.saturating_sub(e.start) as usize,
-        )
-    });
-    let mut out = Vec::with_capacity((src.len() + added).saturating_sub(removed));
-    let mut pos = 0;
-    let mut prev: Option<Span> = None;
-    for e in sorted {
-        let span = check_next(src, e, prev)?;
-        out.extend_from_slice(&src[pos..span.start]);
-        out.extend_from_slice(e.text.as_bytes());
-        pos = span.end;
-        prev = Some(span);
-    }
-    out.extend_from_slice(&src[pos..]);
     Ok(out)
 }
 
@@ -1109,7 +1081,7 @@ mod tests {
             "-1234567890.123456",
         ));
         assert!(all.len() > 2 * REWRITE_PIECE_EDITS);
-        let one = apply_sorted(&src, all.iter()).unwrap();
+        let one = apply_sorted_lists(&src, std::iter::once(all.as_slice())).unwrap();
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(2)
             .build()
@@ -1140,7 +1112,9 @@ mod tests {
         let (a, b) = pool.install(|| {
             (
                 apply_edits(&src, &bad).unwrap_err().to_string(),
-                apply_sorted(&src, bad.iter()).unwrap_err().to_string(),
+                apply_sorted_lists(&src, std::iter::once(bad.as_slice()))
+                    .unwrap_err()
+                    .to_string(),
             )
         });
         assert_eq!(a, b);
