@@ -92,7 +92,7 @@ fn build_with(
         b.found.decls.reserve(brackets / 5);
         // And as many names (h20c): the table never grows, which would hash every name
         // again, reading it from a source too large for the caches.
-        b.names.ends.reserve(brackets / 5);
+        b.names.reserve(brackets / 5);
         // One statement at a time (or a few: what lies between two top-level
         // `;`): no token stream of the whole file is kept. Declarations are
         // read at once; the other statements (moves, assignments) are kept as
@@ -293,8 +293,12 @@ struct Builder<'a> {
     /// name table (a cache miss per name in a module of 100,000 targets). Only used once every
     /// declaration is known ([`Builder::read_deferred`]), so an answer never goes stale.
     name_cache: Vec<Option<CachedName<'a>>>,
-    /// Whether [`Builder::resolve_cached`] may use [`Builder::name_cache`] (the tests compare).
+    /// Whether [`Builder::resolve_cached`] may use [`Builder::name_cache`] and
+    /// [`Builder::predicted`] (the tests compare).
     name_cache_on: bool,
+    /// The declaration after the last one [`Builder::resolve_cached`] found: the one
+    /// [`Builder::resolve_predicted`] tries first.
+    predicted: usize,
     /// Statements read from their bytes ([`Builder::compact_declaration`],
     /// [`Builder::plain_statement`]).
     from_bytes: usize,
@@ -387,6 +391,19 @@ struct NameTable<'a> {
     ends: HashMap<Caseless<'a>, (u32, u32), BuildHasherDefault<NameHasher>>,
     /// Declaration → the next declaration of the same name ([`NO_DECL`]: none).
     next: Vec<u32>,
+    /// Declaration → how it was registered ([`NameTable::sole`] reads it).
+    rank: Vec<Rank>,
+}
+
+/// How a declaration was registered in the [`NameTable`].
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum Rank {
+    /// Not at all (its index was skipped).
+    Unregistered,
+    /// As the first declaration of its name.
+    First,
+    /// After another of the same name.
+    Later,
 }
 
 /// [`NameTable::next`] of the last declaration of a name.
@@ -400,16 +417,36 @@ impl<'a> NameTable<'a> {
         };
         if self.next.len() <= decl {
             self.next.resize(decl + 1, NO_DECL);
+            self.rank.resize(decl + 1, Rank::Unregistered);
         }
-        match self.ends.get_mut(&Caseless(name)) {
-            Some((_, last)) => {
+        // One probe of the table for both cases.
+        match self.ends.entry(Caseless(name)) {
+            std::collections::hash_map::Entry::Occupied(mut o) => {
+                let last = &mut o.get_mut().1;
                 self.next[*last as usize] = d;
+                self.rank[decl] = Rank::Later;
                 *last = d;
             }
-            None => {
-                self.ends.insert(Caseless(name), (d, d));
+            std::collections::hash_map::Entry::Vacant(v) => {
+                self.rank[decl] = Rank::First;
+                v.insert((d, d));
             }
         }
+    }
+
+    /// Room for `n` names: the table never grows, which would hash every name again,
+    /// reading it from a source too large for the caches (h20c).
+    fn reserve(&mut self, n: usize) {
+        self.ends.reserve(n);
+        self.next.reserve(n);
+        self.rank.reserve(n);
+    }
+
+    /// Whether `decl` was registered and no other declaration under its name (case folded):
+    /// then [`NameTable::get`] of that name yields `decl` alone. Reads two short vectors in
+    /// declaration order, not the table.
+    fn sole(&self, decl: usize) -> bool {
+        self.rank.get(decl) == Some(&Rank::First) && self.next[decl] == NO_DECL
     }
 
     /// Declarations named `name`, in declaration order (one hash lookup;
@@ -1672,9 +1709,40 @@ impl<'a> Builder<'a> {
         {
             return d;
         }
-        let d = self.resolve(s, name_at, routine);
+        let d = match self.resolve_predicted(name, routine) {
+            Some(known) => known,
+            None => self.resolve(s, name_at, routine),
+        };
+        if let Some(d) = d {
+            self.predicted = d + 1;
+        }
         self.name_cache[k] = Some((name, r, d));
         d
+    }
+
+    /// [`Builder::resolve`]'s answer for `name` from `routine`, when [`Builder::predicted`] is
+    /// the only declaration of that name; `None` when it cannot tell (then the table must).
+    /// Generated modules name their targets in the order they declare them: there this
+    /// reads the declarations in turn instead of the name table, which is too large for the
+    /// processor's caches (a miss per name).
+    fn resolve_predicted(
+        &self,
+        name: &[u8],
+        routine: &Option<std::rc::Rc<str>>,
+    ) -> Option<Option<usize>> {
+        let d = self.predicted;
+        let decl = self.found.decls.get(d)?;
+        // An ASCII name is the bytes it was registered under (a decoded one may not be).
+        let own = decl.name.as_bytes();
+        if !(own.is_ascii() && own.eq_ignore_ascii_case(name) && self.names.sole(d)) {
+            return None;
+        }
+        // As `resolve` picks among the candidates, with `d` the only one.
+        Some(match (&decl.routine, routine) {
+            (Some(a), Some(b)) if a.eq_ignore_ascii_case(b.as_ref()) => Some(d),
+            (None, _) => Some(d),
+            _ => None,
+        })
     }
 
     /// The declaration a name (bytes) resolves to from `routine` (module level when `None`).
@@ -2686,6 +2754,19 @@ mod tests {
             }
             big += "ENDPROC\r\n";
         }
+        // Moves naming the targets in the order they are declared (found by
+        // `resolve_predicted`), through names declared twice (p100), in another case, and
+        // shadowed by a routine's own declaration (p7 and P12 in `a`).
+        big += "CONST robtarget p100 := RT;\r\n";
+        for r in ["a", "d"] {
+            big += &format!("PROC {r}2()\r\n");
+            for k in 0..5000 {
+                let name = if k % 3 == 0 { "P" } else { "p" };
+                big += &format!("MoveL {name}{k}, v1000, z10, tool0;\r\n");
+            }
+            big += "ENDPROC\r\n";
+        }
+        big += "PROC a()\r\nMoveL p6, v, z, t;\r\nMoveL p7, v, z, t;\r\nMoveL p8, v, z, t;\r\nENDPROC\r\n";
         big += "ENDMODULE\r\n";
         cases.push(big.replace("RT", rt));
         let mut read = 0;

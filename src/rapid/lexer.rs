@@ -609,6 +609,13 @@ impl LineIndex {
 
     /// 1-based (line, column) of a byte offset.
     pub fn line_col(&self, offset: usize) -> (usize, usize) {
+        // On the last line (where the parser asks while the index is being built): the
+        // answer of the search below, without it.
+        if let Some(&last) = self.starts.last()
+            && last as usize <= offset
+        {
+            return (self.starts.len(), offset - last as usize + 1);
+        }
         let line = self
             .starts
             .partition_point(|&s| s as usize <= offset)
@@ -851,5 +858,26 @@ mod tests {
         assert_eq!(li.line_col(5), (3, 1));
         assert_eq!(li.line_col(7), (4, 1));
         assert_eq!(li.line_span(1, src), Span::new(0, 1));
+    }
+
+    #[test]
+    fn line_col_is_the_count_of_line_starts_at_or_before_the_offset() {
+        // Every offset of random texts of line breaks, and past the end: the last line's
+        // shortcut answers as the search does.
+        let mut next = super::super::xorshift(0x2545_f491_4f6c_dd1d);
+        for _ in 0..200 {
+            let len = (next() % 40) as usize;
+            let src: Vec<u8> = (0..len).map(|_| b"ab\r\n"[(next() % 4) as usize]).collect();
+            let li = LineIndex::new(&src);
+            for offset in 0..len + 3 {
+                let before = li.starts.iter().filter(|&&s| s as usize <= offset).count();
+                let start = li.starts[before - 1] as usize;
+                assert_eq!(
+                    li.line_col(offset),
+                    (before, offset - start + 1),
+                    "{src:?} {offset}"
+                );
+            }
+        }
     }
 }
