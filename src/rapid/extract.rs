@@ -2601,26 +2601,8 @@ mod tests {
     /// The corpus modules, as written and with spaces around every `,` (which the byte reader
     /// of number spans leaves to the lexed one); `None` without shared/ (unless `CI=true`).
     fn corpus_sources() -> Option<Vec<(String, Vec<u8>)>> {
-        let shared = std::env::var_os("RAPIDFIX_SHARED")
-            .map(std::path::PathBuf::from)
-            .unwrap_or_else(|| {
-                std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared")
-            });
-        let Ok(dir) = std::fs::read_dir(shared.join("rapid_corpus")) else {
-            assert!(
-                std::env::var("CI").as_deref() != Ok("true"),
-                "CI=true but shared/ not found"
-            );
-            eprintln!("skipping: shared/ not found (set RAPIDFIX_SHARED)");
-            return None;
-        };
         let mut out = Vec::new();
-        for e in dir.flatten() {
-            let name = e.file_name().to_string_lossy().into_owned();
-            if name.ends_with(".tsv") || name.ends_with(".md") {
-                continue;
-            }
-            let src = std::fs::read(e.path()).unwrap();
+        for (name, src) in super::super::corpus_files()? {
             let spaced: Vec<u8> = src
                 .iter()
                 .flat_map(|&b| {

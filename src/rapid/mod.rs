@@ -60,6 +60,33 @@ pub(crate) fn xorshift(mut state: u64) -> impl FnMut() -> u64 {
     }
 }
 
+/// The files of `shared/rapid_corpus` (name, bytes) for the unit tests of the RAPID layer;
+/// `None` (with a note) where `shared/` is absent, a failure under `CI=true`.
+#[cfg(test)]
+pub(crate) fn corpus_files() -> Option<Vec<(String, Vec<u8>)>> {
+    let shared = std::env::var_os("RAPIDFIX_SHARED")
+        .map(std::path::PathBuf::from)
+        .unwrap_or_else(|| std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared"));
+    let Ok(dir) = std::fs::read_dir(shared.join("rapid_corpus")) else {
+        assert!(
+            std::env::var("CI").as_deref() != Ok("true"),
+            "CI=true but shared/ not found"
+        );
+        eprintln!("skipping: shared/ not found (set RAPIDFIX_SHARED)");
+        return None;
+    };
+    let mut out = Vec::new();
+    for e in dir.flatten() {
+        let name = e.file_name().to_string_lossy().into_owned();
+        if name.ends_with(".tsv") || name.ends_with(".md") {
+            continue;
+        }
+        out.push((name, std::fs::read(e.path()).unwrap()));
+    }
+    out.sort();
+    Some(out)
+}
+
 /// Deepest nesting of brackets (`[` `(` `{`, aggregates and expressions) the parser accepts.
 /// Deeper input is a located [`SyntaxProblem::NestingTooDeep`], found by the bracket matcher
 /// (which keeps its own stack), before anything recurses: no input can overflow the thread's

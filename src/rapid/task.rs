@@ -30,6 +30,23 @@ type Node = (usize, usize);
 /// Links the modules of one task (see the module docs): afterwards every robtarget literal
 /// carries the usages of the moves that reach it, directly or through other data.
 pub fn link(programs: &mut [Program]) -> LinkReport {
+    // One module without data links: a move's usage can reach no literal but its own target's
+    // (there are no edges to follow, and no other module to hand a name on to), so what is
+    // left is the report of the undeclared names. (The general walk below gives the same: on
+    // a 50 MB module it inserted 282k names and a pool of every usage, and added nothing.)
+    if let [p] = programs
+        && p.data_links().is_empty()
+    {
+        return LinkReport {
+            usages_added: 0,
+            undeclared: undeclared_in_one(p),
+        };
+    }
+    link_all(programs)
+}
+
+/// [`link`] by walking the task's declarations, data links and usages.
+fn link_all(programs: &mut [Program]) -> LinkReport {
     let mut report = LinkReport::default();
     // Declarations are numbered densely: module m's declaration d is `first[m] + d`, so the
     // per-declaration sets below are vectors (no hashing per target, no rehashing).
@@ -227,6 +244,29 @@ pub fn link(programs: &mut [Program]) -> LinkReport {
     report
 }
 
+/// [`LinkReport::undeclared`] of a task of one module, `p`: its moves' names that no global
+/// module-level declaration of it has (those the parser left unresolved; as [`link`] finds
+/// them, in the same order).
+fn undeclared_in_one(p: &Program) -> Vec<(String, String, usize)> {
+    let mut moves = p
+        .unresolved_usages()
+        .filter(|(_, u)| u.role.is_motion())
+        .peekable();
+    if moves.peek().is_none() {
+        return Vec::new();
+    }
+    let global: HashSet<Caseless<'_>, BuildHasherDefault<NameHasher>> = p
+        .declarations()
+        .iter()
+        .filter(|d| d.routine.is_none() && d.scope != Scope::Local)
+        .map(|d| Caseless(d.name.as_bytes()))
+        .collect();
+    moves
+        .filter(|(name, _)| !global.contains(&Caseless(name.as_bytes())))
+        .map(|(name, u)| (p.file().to_string(), name.to_string(), u.line()))
+        .collect()
+}
+
 /// Two usages are the same one when they come from the same instruction statement (line,
 /// span, text) and the target has the same role in it.
 fn same_usage(a: &Usage, b: &Usage) -> bool {
@@ -402,3 +442,46 @@ impl std::hash::Hasher for Fx {
 }
 
 type NodeHash = std::hash::BuildHasherDefault<Fx>;
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// `link` and the general walk give the same report and leave the same program.
+    fn both_ways(name: &str, src: &[u8]) -> usize {
+        let parse = || super::super::parse_lenient(name, src.to_vec()).0;
+        let (mut fast, mut walked) = ([parse()], [parse()]);
+        let (a, b) = (link(&mut fast), link_all(&mut walked));
+        assert_eq!(a, b, "{name}");
+        assert_eq!(
+            format!("{:?}", fast[0]),
+            format!("{:?}", walked[0]),
+            "{name}"
+        );
+        a.undeclared.len()
+    }
+
+    #[test]
+    fn one_module_without_data_links_links_as_the_walk_does() {
+        let rt = "[[1,2,3],[1,0,0,0],[0,0,0,0],[9E9,9E9,9E9,9E9,9E9,9E9]]";
+        let cases = [
+            // Undeclared names, one declared LOCAL or in a routine only (still undeclared for
+            // the task), one in another case, one declared at module level after its move.
+            "MODULE m\r\nLOCAL CONST robtarget l := RT;\r\nPROC a()\r\nVAR robtarget r := RT;\r\nMoveL r, v, z, t;\r\nMoveL l, v, z, t;\r\nMoveL Q, v, z, t;\r\nENDPROC\r\nPROC b()\r\nMoveL r, v, z, t;\r\nMoveL nowhere, v, z, t;\r\nSearchL \\Stop, di1, s, nowhere, v100, tool0;\r\nENDPROC\r\nCONST robtarget q := RT;\r\nENDMODULE",
+            "MODULE m\r\nPROC a()\r\nMoveL p1, v, z, t;\r\nMoveJ Offs(p2, 1, 2, 3), v, z, t;\r\nENDPROC\r\nENDMODULE",
+            "MODULE m\r\nCONST robtarget p := RT;\r\nPROC a()\r\nMoveL p, v, z, t;\r\nENDPROC\r\nENDMODULE",
+        ];
+        let mut undeclared = 0;
+        for (k, c) in cases.iter().enumerate() {
+            undeclared += both_ways(&format!("case{k}.mod"), c.replace("RT", rt).as_bytes());
+        }
+        // r from b, nowhere twice (the second as SearchL's to-point), p1, and p2 in Offs.
+        assert_eq!(undeclared, 5);
+        let Some(files) = super::super::corpus_files() else {
+            return;
+        };
+        for (name, src) in files {
+            both_ways(&name, &src);
+        }
+    }
+}
