@@ -299,8 +299,9 @@ struct Builder<'a> {
     /// The declaration after the last one [`Builder::resolve_cached`] found: the one
     /// [`Builder::resolve_predicted`] tries first.
     predicted: usize,
-    /// Statements read from their bytes ([`Builder::compact_declaration`],
-    /// [`Builder::plain_statement`]).
+    /// Statements read from their bytes ([`Builder::compact_declaration`]), kept from them
+    /// ([`Builder::plain_statement`]) and read again from them ([`Builder::plain_move`]): a
+    /// plain move counts twice.
     from_bytes: usize,
 }
 
@@ -1288,6 +1289,12 @@ impl<'a> Builder<'a> {
         let routines = std::mem::take(&mut self.routines);
         let mut s = Stream::empty(src);
         for d in &deferred {
+            if self.name_cache_on {
+                let routine = routines.get(d.routine as usize).cloned();
+                if self.plain_move(src, d, &routine, lines) {
+                    continue;
+                }
+            }
             s.clear();
             let end = d.end as usize;
             let mut lexer = Lexer::at(src, d.start as usize);
@@ -1344,6 +1351,157 @@ impl<'a> Builder<'a> {
                 List::Tool | List::Wobj => {}
             }
         }
+    }
+
+    /// Reads the deferred statement `d` of `routine` from its bytes when it is a move whose
+    /// arguments are plain names (`MoveL p10, v1000, z50, tool0 \WObj:=wobj0;`, spaces or
+    /// tabs between the words, optional arguments `\Name` or `\Name:=name`), with what
+    /// [`Builder::statement`] does with its tokens: every name counted as a reference (in
+    /// order), the usage given to the target's literals and to the tool's and the work
+    /// object's. Returns `false`, having changed nothing, for any other text (the tokens then
+    /// read it; the tests compare the two).
+    fn plain_move(
+        &mut self,
+        src: &'a [u8],
+        d: &Deferred,
+        routine: &Option<std::rc::Rc<str>>,
+        lines: &LineIndex,
+    ) -> bool {
+        use super::lexer::ident_end;
+        /// Words of a move this reads; a longer one goes to the tokens.
+        const WORDS: usize = 16;
+        let (start, end) = (d.start as usize, d.end as usize);
+        if d.after_dot || end <= start || src.get(end - 1) != Some(&b';') {
+            return false;
+        }
+        // The words (byte ranges) and, per argument, its words: a positional argument is one
+        // word; an optional one is `\` and its name, maybe `:=` and one word.
+        let mut words = [(0usize, 0usize); WORDS];
+        let mut n = 0;
+        let mut positional = [0usize; WORDS];
+        let mut npos = 0;
+        let mut optional = [(0usize, None::<usize>); WORDS];
+        let mut nopt = 0;
+        // What the next byte may start: 0 the instruction, 1 an argument (after `,`), 2 a
+        // `,`, `\` or the `;` (after an argument), 3 an optional's name (after `\`), 4 its
+        // `:=` or what may follow an argument, 5 its value (after `:=`).
+        let mut state = 0;
+        let mut i = start;
+        while i < end - 1 {
+            let c = src[i];
+            match (c, state) {
+                (b' ' | b'\t', _) => {
+                    i += 1;
+                    continue;
+                }
+                (b',', 2 | 4) => state = 1,
+                (b'\\', 1 | 2 | 4) => state = 3,
+                (b':', 4) if src.get(i + 1) == Some(&b'=') => {
+                    i += 2;
+                    state = 5;
+                    continue;
+                }
+                (_, 0 | 1 | 3 | 5) => {
+                    let Some(e) = ident_end(src, i) else {
+                        return false;
+                    };
+                    if n == WORDS {
+                        return false;
+                    }
+                    words[n] = (i, e);
+                    match state {
+                        1 => {
+                            positional[npos] = n;
+                            npos += 1;
+                        }
+                        3 => {
+                            optional[nopt] = (n, None);
+                            nopt += 1;
+                        }
+                        5 => optional[nopt - 1].1 = Some(n),
+                        _ => {}
+                    }
+                    n += 1;
+                    state = match state {
+                        0 => 1,
+                        3 => 4,
+                        _ => 2,
+                    };
+                    i = e;
+                    continue;
+                }
+                _ => return false,
+            }
+            i += 1;
+        }
+        // The text ends after an argument (not after a `,`, a `\` or a `:=`).
+        if !matches!(state, 2 | 4) || npos == 0 {
+            return false;
+        }
+        let text = |k: usize| &src[words[k].0..words[k].1];
+        let name = text(0);
+        let Some(layout) = instructions::layout(name) else {
+            return false;
+        };
+        // A search writes its point (a change to record); a displacement and `ConfL`/`ConfJ`
+        // set a state: the tokens read those.
+        if layout.targets.iter().any(|&(_, r)| r == TargetRole::SearchPoint)
+            || instructions::DISPLACEMENTS
+                .iter()
+                .any(|d| name.eq_ignore_ascii_case(d.as_bytes()))
+            || name.eq_ignore_ascii_case(b"ConfL")
+            || name.eq_ignore_ascii_case(b"ConfJ")
+        {
+            return false;
+        }
+        // As `count_references`: every word, in order.
+        let mut resolved = [None; WORDS];
+        for (k, r) in resolved.iter_mut().enumerate().take(n) {
+            *r = self.resolve_cached(text(k), routine);
+            if let Some(d) = *r {
+                self.lits[d].refs += 1;
+            }
+        }
+        // As `instruction`.
+        self.conf_routine(routine);
+        let conf_off_line = self.conf_off_for(name);
+        let tool = layout
+            .tool_index(npos)
+            .and_then(|i| positional[..npos].get(i).copied());
+        let wobj = optional[..nopt]
+            .iter()
+            .find(|(o, _)| text(*o).eq_ignore_ascii_case(b"wobj"))
+            .and_then(|(_, v)| *v);
+        let synchronised = optional[..nopt]
+            .iter()
+            .any(|(o, _)| text(*o).eq_ignore_ascii_case(b"id"));
+        let instruction = self.intern(name);
+        let line = lines.line(start);
+        let tool_text = tool.map(|k| self.intern(text(k)));
+        let wobj_text = wobj.map(|k| self.intern(text(k)));
+        let plain = self.share_context(UsageContext {
+            instruction,
+            tool: tool_text,
+            wobj: wobj_text,
+            via: None,
+            displacement_mm: None,
+            conf_off_line,
+            synchronised,
+        });
+        let span = Span::new(start, end);
+        for &(pos, role) in layout.targets {
+            if let Some(&k) = positional[..npos].get(pos) {
+                let usage = Usage::new(plain.clone(), role, line, span);
+                self.attach_resolved(resolved[k], text(k), &IndexRef::None, usage);
+            }
+        }
+        for (k, role) in [(tool, TargetRole::Tool), (wobj, TargetRole::WorkObject)] {
+            if let Some(d) = k.and_then(|k| resolved[k]) {
+                self.frame_usage(d, &IndexRef::None, Usage::new(plain.clone(), role, line, span));
+            }
+        }
+        self.from_bytes += 1;
+        true
     }
 
     /// Reads one statement that is not a declaration; `after_dot`: the token before
@@ -1671,7 +1829,13 @@ impl<'a> Builder<'a> {
         if let Some(known) = self.statement_names.get(name_at) {
             return known;
         }
-        let candidates = self.names.get(s.text(name_at));
+        self.resolve_in(s.text(name_at), routine)
+    }
+
+    /// The declaration `name` resolves to from `routine` by the name table: the routine's
+    /// own, else the module's.
+    fn resolve_in(&self, name: &[u8], routine: &Option<std::rc::Rc<str>>) -> Option<usize> {
+        let candidates = self.names.get(name);
         let local = candidates.clone().find(|&d| {
             matches!((&self.found.decls[d].routine, routine), (Some(a), Some(b)) if a.eq_ignore_ascii_case(b.as_ref()))
         });
@@ -1687,15 +1851,13 @@ impl<'a> Builder<'a> {
     /// in a module of at least [`NAME_CACHE_FROM`] declarations.
     fn resolve_cached(
         &mut self,
-        s: &Stream<'a>,
-        name_at: usize,
+        name: &'a [u8],
         routine: &Option<std::rc::Rc<str>>,
     ) -> Option<usize> {
         // A small name table lives in the processor's caches: the cache would only add work.
         if !self.name_cache_on || self.found.decls.len() < NAME_CACHE_FROM {
-            return self.resolve(s, name_at, routine);
+            return self.resolve_in(name, routine);
         }
-        let name = s.text(name_at);
         let r = routine
             .as_ref()
             .map_or(std::ptr::null(), |r| std::rc::Rc::as_ptr(r) as *const u8);
@@ -1711,7 +1873,7 @@ impl<'a> Builder<'a> {
         }
         let d = match self.resolve_predicted(name, routine) {
             Some(known) => known,
-            None => self.resolve(s, name_at, routine),
+            None => self.resolve_in(name, routine),
         };
         if let Some(d) = d {
             self.predicted = d + 1;
@@ -1771,7 +1933,7 @@ impl<'a> Builder<'a> {
                 s.is_op(i - 1, b".")
             };
             let resolved = if s.kind(i) == Some(TokenKind::Ident) && !dot_before {
-                let d = self.resolve_cached(s, i, &st.routine);
+                let d = self.resolve_cached(s.text(i), &st.routine);
                 if let Some(d) = d {
                     self.lits[d].refs += 1;
                 }
@@ -1883,16 +2045,7 @@ impl<'a> Builder<'a> {
 
     /// Reads `ConfL \Off|\On` and `ConfJ \Off|\On` into the routine's configuration state.
     fn track_conf_switch(&mut self, s: &Stream<'a>, st: &Stmt, name: &[u8], lines: &LineIndex) {
-        let same_routine = match (self.conf.routine.as_deref(), st.routine.as_deref()) {
-            (Some(a), Some(b)) => a.eq_ignore_ascii_case(b),
-            (a, b) => a.is_none() && b.is_none(),
-        };
-        if !same_routine {
-            self.conf = ConfState {
-                routine: st.routine.clone(),
-                ..ConfState::default()
-            };
-        }
+        self.conf_routine(&st.routine);
         let linear = name.eq_ignore_ascii_case(b"ConfL");
         if !linear && !name.eq_ignore_ascii_case(b"ConfJ") {
             return;
@@ -1915,6 +2068,21 @@ impl<'a> Builder<'a> {
             *slot = u32::try_from(line).ok();
         } else if on {
             *slot = None;
+        }
+    }
+
+    /// Starts the configuration state of `routine` when a statement of another routine was
+    /// read last.
+    fn conf_routine(&mut self, routine: &Option<std::rc::Rc<str>>) {
+        let same_routine = match (self.conf.routine.as_deref(), routine.as_deref()) {
+            (Some(a), Some(b)) => a.eq_ignore_ascii_case(b),
+            (a, b) => a.is_none() && b.is_none(),
+        };
+        if !same_routine {
+            self.conf = ConfState {
+                routine: routine.clone(),
+                ..ConfState::default()
+            };
         }
     }
 
@@ -2035,28 +2203,38 @@ impl<'a> Builder<'a> {
             && let TargetRef::Named { name_at, index } = self.target_ref(s, a, b)
             && let Some(d) = self.resolve(s, name_at, &st.routine)
         {
-            let sel = self.select(self.literals(d, List::Tool), &index, |i| {
-                self.found.tools[i].index.as_deref()
-            });
             let u = usage(self, TargetRole::Tool, None, None);
-            for i in sel {
-                self.found.tools[i].usages.push(u.clone());
-            }
+            self.frame_usage(d, &index, u);
         }
         if let Some((a, b)) = wobj
             && let TargetRef::Named { name_at, index } = self.target_ref(s, a, b)
             && let Some(d) = self.resolve(s, name_at, &st.routine)
         {
-            let sel = self.select(self.literals(d, List::Wobj), &index, |i| {
-                self.found.wobjs[i].index.as_deref()
-            });
             let u = usage(self, TargetRole::WorkObject, None, None);
-            for i in sel {
-                self.found.wobjs[i].usages.push(u.clone());
-            }
+            self.frame_usage(d, &index, u);
         }
         self.args = args;
         consumed
+    }
+
+    /// Gives a tool's or work object's usage (`usage.role`) to the literals of declaration
+    /// `d` selected by `index`.
+    fn frame_usage(&mut self, d: usize, index: &IndexRef, usage: Usage) {
+        if usage.role == TargetRole::Tool {
+            let sel = self.select(self.literals(d, List::Tool), index, |i| {
+                self.found.tools[i].index.as_deref()
+            });
+            for i in sel {
+                self.found.tools[i].usages.push(usage.clone());
+            }
+        } else {
+            let sel = self.select(self.literals(d, List::Wobj), index, |i| {
+                self.found.wobjs[i].index.as_deref()
+            });
+            for i in sel {
+                self.found.wobjs[i].usages.push(usage.clone());
+            }
+        }
     }
 
     fn inline_target(
@@ -2130,7 +2308,13 @@ impl<'a> Builder<'a> {
         index: &IndexRef,
         usage: Usage,
     ) {
-        match self.resolve(s, name_at, &st.routine) {
+        let d = self.resolve(s, name_at, &st.routine);
+        self.attach_resolved(d, s.text(name_at), index, usage);
+    }
+
+    /// [`Builder::attach`] of a name (its bytes `name`) that resolved to `d`.
+    fn attach_resolved(&mut self, d: Option<usize>, name: &[u8], index: &IndexRef, usage: Usage) {
+        match d {
             Some(d) if self.found.decls[d].type_name() == "jointtarget" => {
                 let sel = self.select(self.literals(d, List::Joint), index, |i| {
                     self.found.jointtargets[i].index.as_deref()
@@ -2179,7 +2363,6 @@ impl<'a> Builder<'a> {
                 }
             }
             None => {
-                let name = s.text(name_at);
                 match std::str::from_utf8(name) {
                     // Identifiers are ASCII: their text is their bytes.
                     Ok(ascii) if ascii.is_ascii() => self.found.unresolved.push(ascii, usage),
@@ -2689,6 +2872,27 @@ mod tests {
             "MoveL [[1,2,3],[1,0,0,0],[0,0,0,0],[9E9,9E9,9E9,9E9,9E9,9E9]]x, v, z, t;",
             "MoveL [[1,2,3],[1,0,0,0],[0,0,0,0],[9E9,9E9,9E9,9E9,9E9,9E9]] , [RT], z, t;",
             "MoveAbsJ [[0,0,0,0,30,0],[9E9,9E9,9E9,9E9,9E9,9E9]], v, z, t;",
+            // Moves of names only (`plain_move`), and near misses the tokens must read.
+            "MoveJ \\Conc, p, v1000, z10, t\\WObj:=w;",
+            "movel P, V, Z, T \\WObj := W\\TLoad:=q ;",
+            "MoveC p, q, v, z, t;",
+            "MoveL p, v, z, t\\WObj;",
+            "MoveL p, v, z, t \\ID:=id1 \\WObj:=w;",
+            "MoveL p, v, z;",
+            "MoveL p;",
+            "MoveL p,, v, z, t;",
+            "MoveL p q, v, z, t;",
+            "MoveL p, v, z, t\\WObj:=w x;",
+            "MoveL p, v, z, t\\WObj:=;",
+            "MoveL p, v, z, t,;",
+            "MoveL\t p ,\tv\t, z, t\t;",
+            "MoveLDO p, v, z, t, do1, 1;",
+            "MoveL p, v, z, t ! c\r\n;",
+            "PDispOn p, t;",
+            "PERS tooldata t := [TRUE,[[0,0,100],[1,0,0,0]],[1,[0,0,1],[1,0,0,0],0,0,0]];",
+            "PERS wobjdata w := [FALSE,TRUE,\"\",[[0,0,0],[1,0,0,0]],[[0,0,0],[1,0,0,0]]];",
+            "VAR jointtarget j := [[0,0,0,0,30,0],[9E9,9E9,9E9,9E9,9E9,9E9]];",
+            "MoveAbsJ j, v, z, t;",
             "MoveC RT, RT, v, z, t;",
             "x := [[1,2,3],[1,0,0,0],[0,0,0,0],[9E9,9E9,9E9,9E9,9E9,9E9]];",
             "a := Offs",
@@ -2797,6 +3001,29 @@ mod tests {
         assert_eq!(p.robtargets()[3].trans_values(), [3.5, -150.0, 163.14]);
         assert_eq!(p.robtargets()[7].rot_values()[3], -0.05571625);
         assert!(p.robtargets().iter().all(|t| t.usages.len() == 1));
+    }
+
+    #[test]
+    fn moves_of_names_are_read_from_their_bytes_as_their_tokens_read_them() {
+        let rt = "[[1,2,3],[1,0,0,0],[0,0,0,0],[9E9,9E9,9E9,9E9,9E9,9E9]]";
+        let src = format!(
+            "MODULE m\r\nCONST robtarget p := {rt};\r\nPERS tooldata t := [TRUE,[[0,0,100],[1,0,0,0]],[1,[0,0,1],[1,0,0,0],0,0,0]];\r\nPROC main()\r\nMoveL p, v, z, t;\r\nMoveL p, v, z, t;\r\nMoveJ p, v, z, t\\WObj:=w;\r\nMoveL p, v, z, t ! no\r\n;\r\nENDPROC\r\nENDMODULE\r\n"
+        );
+        let (fast, tokens, n) = both_ways("names.mod", src.as_bytes());
+        assert_eq!(fast, tokens);
+        // The declaration of p and the first move are read with the tokens of the module's
+        // and the routine's heads (no `;` ends those), and the first move is then read from
+        // its bytes; the next two are kept and read from their bytes; the one with a comment
+        // is read from its tokens.
+        assert_eq!(n, 1 + 2 * 2);
+        let (p, errors) = build("names.mod", src.into_bytes());
+        assert!(errors.is_empty());
+        assert_eq!(p.robtargets()[0].usages.len(), 4);
+        assert_eq!(p.tools.len(), 1);
+        assert_eq!(p.tools[0].usages.len(), 4);
+        assert_eq!(p.robtargets()[0].usages[2].instruction(), "MoveJ");
+        assert_eq!(p.robtargets()[0].usages[2].wobj(), Some("w"));
+        assert_eq!(p.robtargets()[0].references, 4);
     }
 
     #[test]
