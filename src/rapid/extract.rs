@@ -491,13 +491,20 @@ impl StatementNames {
     }
 }
 
+/// `a.eq_ignore_ascii_case(b)`, answered by one comparison of the bytes when they are the
+/// same (a name is mostly written alike each time: `v1000`, `tool0`, `p12345`).
+#[inline]
+pub(crate) fn eq_caseless(a: &[u8], b: &[u8]) -> bool {
+    a == b || a.eq_ignore_ascii_case(b)
+}
+
 /// A name hashed and compared ignoring ASCII case.
 #[derive(Clone, Copy)]
 pub(crate) struct Caseless<'a>(pub(crate) &'a [u8]);
 
 impl PartialEq for Caseless<'_> {
     fn eq(&self, other: &Self) -> bool {
-        self.0.eq_ignore_ascii_case(other.0)
+        eq_caseless(self.0, other.0)
     }
 }
 
@@ -1445,7 +1452,10 @@ impl<'a> Builder<'a> {
         };
         // A search writes its point (a change to record); a displacement and `ConfL`/`ConfJ`
         // set a state: the tokens read those.
-        if layout.targets.iter().any(|&(_, r)| r == TargetRole::SearchPoint)
+        if layout
+            .targets
+            .iter()
+            .any(|&(_, r)| r == TargetRole::SearchPoint)
             || instructions::DISPLACEMENTS
                 .iter()
                 .any(|d| name.eq_ignore_ascii_case(d.as_bytes()))
@@ -1497,7 +1507,11 @@ impl<'a> Builder<'a> {
         }
         for (k, role) in [(tool, TargetRole::Tool), (wobj, TargetRole::WorkObject)] {
             if let Some(d) = k.and_then(|k| resolved[k]) {
-                self.frame_usage(d, &IndexRef::None, Usage::new(plain.clone(), role, line, span));
+                self.frame_usage(
+                    d,
+                    &IndexRef::None,
+                    Usage::new(plain.clone(), role, line, span),
+                );
             }
         }
         self.from_bytes += 1;
@@ -1867,7 +1881,7 @@ impl<'a> Builder<'a> {
         let k = name_slot(name);
         if let Some((n, rp, d)) = self.name_cache[k]
             && rp == r
-            && n.eq_ignore_ascii_case(name)
+            && eq_caseless(n, name)
         {
             return d;
         }
@@ -1896,7 +1910,7 @@ impl<'a> Builder<'a> {
         let decl = self.found.decls.get(d)?;
         // An ASCII name is the bytes it was registered under (a decoded one may not be).
         let own = decl.name.as_bytes();
-        if !(own.is_ascii() && own.eq_ignore_ascii_case(name) && self.names.sole(d)) {
+        if !(own.is_ascii() && eq_caseless(own, name) && self.names.sole(d)) {
             return None;
         }
         // As `resolve` picks among the candidates, with `d` the only one.
@@ -2074,9 +2088,11 @@ impl<'a> Builder<'a> {
     /// Starts the configuration state of `routine` when a statement of another routine was
     /// read last.
     fn conf_routine(&mut self, routine: &Option<std::rc::Rc<str>>) {
-        let same_routine = match (self.conf.routine.as_deref(), routine.as_deref()) {
-            (Some(a), Some(b)) => a.eq_ignore_ascii_case(b),
-            (a, b) => a.is_none() && b.is_none(),
+        let same_routine = match (&self.conf.routine, routine) {
+            // The statements of one routine share its name.
+            (Some(a), Some(b)) => std::rc::Rc::ptr_eq(a, b) || a.eq_ignore_ascii_case(b),
+            (None, None) => true,
+            _ => false,
         };
         if !same_routine {
             self.conf = ConfState {
@@ -2721,6 +2737,44 @@ fn is_identifier(text: &[u8]) -> bool {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn eq_caseless_is_eq_ignore_ascii_case() {
+        // Every pair of bytes (each byte's case folding), and random texts of letters, digits,
+        // `_`, `@`, `[`, `{`, DEL and Latin-1 bytes up to 20 long.
+        for a in 0..=255u8 {
+            for b in 0..=255u8 {
+                assert_eq!(
+                    eq_caseless(&[a], &[b]),
+                    [a].eq_ignore_ascii_case(&[b]),
+                    "{a} {b}"
+                );
+            }
+        }
+        let alphabet = b"aAzZ09_@[`{\x7f\xc0\xe0";
+        let mut next = super::super::xorshift(0x9e37_79b9_7f4a_7c15);
+        for _ in 0..20_000 {
+            let len = (next() % 21) as usize;
+            let a: Vec<u8> = (0..len)
+                .map(|_| alphabet[(next() % alphabet.len() as u64) as usize])
+                .collect();
+            let b: Vec<u8> = a
+                .iter()
+                .map(|&c| match next() % 4 {
+                    0 => c.to_ascii_uppercase(),
+                    1 => c.to_ascii_lowercase(),
+                    2 => alphabet[(next() % alphabet.len() as u64) as usize],
+                    _ => c,
+                })
+                .collect();
+            assert_eq!(
+                eq_caseless(&a, &b),
+                a.eq_ignore_ascii_case(&b),
+                "{a:?} {b:?}"
+            );
+        }
+        assert!(!eq_caseless(b"tool0", b"tool"));
+    }
 
     #[test]
     fn count_byte_counts_every_occurrence() {

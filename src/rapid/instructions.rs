@@ -122,7 +122,7 @@ pub const RUNTIME_FUNCTIONS: &[&str] =
 pub fn layout(name: &[u8]) -> Option<&'static InstructionLayout> {
     INSTRUCTIONS
         .iter()
-        .find(|l| name.eq_ignore_ascii_case(l.name.as_bytes()))
+        .find(|l| super::extract::eq_caseless(name, l.name.as_bytes()))
 }
 
 impl InstructionLayout {
