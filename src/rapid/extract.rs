@@ -1474,7 +1474,6 @@ impl<'a> Builder<'a> {
         }
         // As `instruction`.
         self.conf_routine(routine);
-        let conf_off_line = self.conf_off_for(name);
         let tool = layout
             .tool_index(npos)
             .and_then(|i| positional[..npos].get(i).copied());
@@ -1485,19 +1484,9 @@ impl<'a> Builder<'a> {
         let synchronised = optional[..nopt]
             .iter()
             .any(|(o, _)| text(*o).eq_ignore_ascii_case(b"id"));
-        let instruction = self.intern(name);
+        let context = self.move_context(name, tool.map(text), wobj.map(text), synchronised);
         let line = lines.line(start);
-        let tool_text = tool.map(|k| self.intern(text(k)));
-        let wobj_text = wobj.map(|k| self.intern(text(k)));
-        let plain = self.share_context(UsageContext {
-            instruction,
-            tool: tool_text,
-            wobj: wobj_text,
-            via: None,
-            displacement_mm: None,
-            conf_off_line,
-            synchronised,
-        });
+        let plain = self.share_context(context);
         let span = Span::new(start, end);
         for &(pos, role) in layout.targets {
             if let Some(&k) = positional[..npos].get(pos) {
@@ -2135,7 +2124,6 @@ impl<'a> Builder<'a> {
         let Some(layout) = instructions::layout(name) else {
             return consumed;
         };
-        let conf_off_line = self.conf_off_for(name);
         let end = if s.is_op(st.end - 1, b";") {
             st.end - 1
         } else {
@@ -2153,19 +2141,10 @@ impl<'a> Builder<'a> {
             .find(|(n, _)| s.is_kw(*n, "wobj"))
             .and_then(|(_, v)| *v);
         let synchronised = args.optional.iter().any(|(n, _)| s.is_kw(*n, "id"));
-        let instr = self.intern(name);
+        let text = |(a, b): (usize, usize)| s.range_span(a, b).slice(s.src);
+        let context = self.move_context(name, tool.map(text), wobj.map(text), synchronised);
+        let instr = context.instruction.clone();
         let line = lines.line(s.span(st.start).start);
-        let tool_text = tool.map(|(a, b)| self.intern(s.range_span(a, b).slice(s.src)));
-        let wobj_text = wobj.map(|(a, b)| self.intern(s.range_span(a, b).slice(s.src)));
-        let context = UsageContext {
-            instruction: instr.clone(),
-            tool: tool_text,
-            wobj: wobj_text,
-            via: None,
-            displacement_mm: None,
-            conf_off_line,
-            synchronised,
-        };
         let span = s.range_span(st.start, st.end);
         let plain = self.share_context(context.clone());
         let usage = |b: &mut Self, role: TargetRole, via: Option<Arc<str>>, d: Option<[f64; 3]>| {
@@ -2231,6 +2210,27 @@ impl<'a> Builder<'a> {
         }
         self.args = args;
         consumed
+    }
+
+    /// The context of a move named `name` (texts shared): with the tool's and the work
+    /// object's texts, the `ConfL\Off`/`ConfJ\Off` line in force and whether it has `\ID`.
+    fn move_context(
+        &mut self,
+        name: &'a [u8],
+        tool: Option<&'a [u8]>,
+        wobj: Option<&'a [u8]>,
+        synchronised: bool,
+    ) -> UsageContext {
+        let conf_off_line = self.conf_off_for(name);
+        UsageContext {
+            instruction: self.intern(name),
+            tool: tool.map(|t| self.intern(t)),
+            wobj: wobj.map(|w| self.intern(w)),
+            via: None,
+            displacement_mm: None,
+            conf_off_line,
+            synchronised,
+        }
     }
 
     /// Gives a tool's or work object's usage (`usage.role`) to the literals of declaration
