@@ -153,7 +153,7 @@ fn bench(name: &str, bytes: &[u8], runs: usize) {
         .map(|t| t.0 + t.1)
         .fold(f64::INFINITY, f64::min);
     println!(
-        "{name}: {mb:.2} MB, {targets} robtargets, {} thread(s) | median of {runs}: parse {:.1} ms = {:.0} MB/s | edits+rewrite {:.1} ms = {:.0} MB/s | parse+rewrite {:.0} MB/s (best {:.0} MB/s) | allocated {:.1} B per input byte ({:.1} allocations per KiB) | peak heap {:.2}× the input (its copy included; {:.2}× while parsing, the parsed program {:.2}×, {:.2}× until the edits are made)",
+        "{name}: {mb:.2} MB, {targets} robtargets, {} thread(s) | median of {runs}: parse {:.1} ms = {:.0} MB/s | edits+rewrite {:.1} ms = {:.0} MB/s | parse+rewrite {:.0} MB/s (best {:.0} MB/s) | allocated {:.2} B per input byte ({:.1} allocations per KiB) | peak heap {:.2}× the input (its copy included; {:.2}× while parsing, the parsed program {:.2}×, {:.2}× until the edits are made)",
         rayon::current_num_threads(),
         parse * 1e3,
         mb / parse,

@@ -23,9 +23,9 @@ use super::error::{Location, RapidError, SyntaxProblem, decode_text};
 use super::instructions::{self, RUNTIME_FUNCTIONS};
 use super::lexer::{Lexer, LineIndex, Span, TokenKind, number_value};
 use super::model::{
-    DataLink, DataLinkKind, Declaration, Dim, Displacement, JointTarget, ModuleHeader, Num, Pose,
-    Program, RobTarget, RuntimeChange, Scope, Storage, TargetRole, ToolData, Usage, UsageContext,
-    Usages, WobjData, narrow,
+    DataLink, DataLinkKind, Declaration, Dim, Dims, Displacement, JointTarget, ModuleHeader, Num,
+    Pose, Program, RobTarget, RuntimeChange, Scope, Storage, TargetRole, ToolData, Usage,
+    UsageContext, Usages, WobjData, narrow,
 };
 use super::parser::{
     Agg, AggBuf, Args, Cutter, Item, Stmt, Stream, aggregate, arguments, arguments_into,
@@ -81,6 +81,7 @@ fn build_with(
     let (found, compact) = {
         let mut b = Builder {
             name_cache_on: fast,
+            source: &src,
             ..Builder::default()
         };
         // At most this many robtarget literals: reserving avoids regrowing
@@ -90,9 +91,13 @@ fn build_with(
         // declarations, so that they are not copied as the vector doubles (a large block's
         // untouched pages take no memory, and what is not used is given back at the end).
         b.found.decls.reserve(brackets / 5);
+        // Each declaration has its literals' entry: as many (they are 16 bytes each; doubling
+        // would allocate up to 4× what they hold).
+        b.lits.reserve(brackets / 5);
         // And as many names (h20c): the table never grows, which would hash every name
         // again, reading it from a source too large for the caches.
         b.names.ends.reserve(brackets / 5);
+        b.names.next.reserve(brackets / 5);
         // One statement at a time (or a few: what lies between two top-level
         // `;`): no token stream of the whole file is kept. Declarations are
         // read at once; the other statements (moves, assignments) are kept as
@@ -278,7 +283,7 @@ struct Builder<'a> {
     /// The context of the last instruction (moves in a row mostly share one).
     last_context: Option<Arc<UsageContext>>,
     /// The type names of the declarations, one shared text each.
-    type_names: Vec<Arc<str>>,
+    type_names: Vec<Arc<String>>,
     /// The statements that are not declarations, read once all declarations are known.
     deferred: Vec<Deferred>,
     /// Routines of the deferred statements.
@@ -298,6 +303,8 @@ struct Builder<'a> {
     /// Statements read from their bytes ([`Builder::compact_declaration`],
     /// [`Builder::plain_statement`]).
     from_bytes: usize,
+    /// The source (where [`Builder::defer`] counts the statements that may follow).
+    source: &'a [u8],
 }
 
 /// A name resolved from a routine (the address of its shared name, null at module level).
@@ -980,11 +987,11 @@ impl<'a> Builder<'a> {
     }
 
     /// The shared text of a declaration's type name.
-    fn type_name(&mut self, name: std::borrow::Cow<'static, str>) -> Arc<str> {
-        if let Some(t) = self.type_names.iter().find(|t| ***t == *name) {
+    fn type_name(&mut self, name: std::borrow::Cow<'static, str>) -> Arc<String> {
+        if let Some(t) = self.type_names.iter().find(|t| t.as_str() == name) {
             return t.clone();
         }
-        let t: Arc<str> = Arc::from(name);
+        let t = Arc::new(name.into_owned());
         self.type_names.push(t.clone());
         t
     }
@@ -1055,6 +1062,15 @@ impl<'a> Builder<'a> {
                 }
             },
         };
+        if self.deferred.len() == self.deferred.capacity() {
+            // Most statements kept from here on end at a `;` of the rest of the source (a
+            // move does): room for that many at once, where doubling would allocate up to 4×
+            // what the list holds (a move is 16 bytes of it). Half as many again at least, when
+            // statements without their own `;` (`ENDIF`) have used that room up.
+            let rest = self.source.get(span.start..).unwrap_or_default();
+            let more = (count_byte(rest, b';') + 1).max(self.deferred.len() / 2);
+            self.deferred.reserve_exact(more);
+        }
         // Sources are at most `u32::MAX` bytes (`build_within`).
         self.deferred.push(Deferred {
             start: span.start as u32,
@@ -1215,7 +1231,7 @@ impl<'a> Builder<'a> {
             storage,
             scope,
             routine: routine.as_ref().map(|r| self.routine_name(r)),
-            dims: Box::default(),
+            dims: Dims::default(),
             line: narrow(lines.line(name_start)),
             start: narrow(at),
             end: narrow(end),
@@ -1426,7 +1442,7 @@ impl<'a> Builder<'a> {
             storage,
             scope,
             routine: st.routine.as_ref().map(|r| self.routine_name(r)),
-            dims: dims.into_boxed_slice(),
+            dims: Dims::from(dims),
             line: narrow(lines.line(s.span(name_at).start)),
             start: narrow(s.range_span(st.start, st.end).start),
             end: narrow(s.range_span(st.start, st.end).end),

@@ -105,8 +105,9 @@ pub enum Dim {
 pub struct Declaration {
     /// Name as written (shared with the robtargets it holds).
     pub name: Arc<str>,
-    /// Data type, lower-case, shared by the declarations of one type ([`Declaration::type_name`]).
-    pub(crate) type_name: Arc<str>,
+    /// Data type, lower-case, shared by the declarations of one type ([`Declaration::type_name`];
+    /// a thin pointer: a declaration is 64 bytes, one per target in a module of declared targets).
+    pub(crate) type_name: Arc<String>,
     /// CONST/PERS/VAR.
     pub storage: Storage,
     /// LOCAL/TASK/none.
@@ -115,7 +116,7 @@ pub struct Declaration {
     /// one routine).
     pub routine: Option<Arc<str>>,
     /// Array dimensions (empty for a scalar).
-    pub dims: Box<[Dim]>,
+    pub dims: Dims,
     /// Line of the name ([`Declaration::line`]).
     pub(crate) line: u32,
     /// The whole statement, `u32` offsets ([`MAX_SOURCE_BYTES`]; [`Declaration::span`]).
@@ -137,6 +138,25 @@ impl Declaration {
     /// Span of the whole statement.
     pub fn span(&self) -> Span {
         Span::new(self.start as usize, self.end as usize)
+    }
+}
+
+/// The array dimensions of a [`Declaration`]: a slice (`dims.len()`, `dims.iter()`,
+/// `dims[0]`), held behind a thin pointer (8 bytes; none for a scalar, which most declarations
+/// are).
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Dims(Option<Box<Box<[Dim]>>>);
+
+impl std::ops::Deref for Dims {
+    type Target = [Dim];
+    fn deref(&self) -> &[Dim] {
+        self.0.as_deref().map_or(&[], |d| d)
+    }
+}
+
+impl From<Vec<Dim>> for Dims {
+    fn from(dims: Vec<Dim>) -> Dims {
+        Dims((!dims.is_empty()).then(|| Box::new(dims.into_boxed_slice())))
     }
 }
 
@@ -1094,7 +1114,7 @@ mod tests {
         assert_eq!(std::mem::size_of::<Usage>(), 24);
         assert_eq!(std::mem::size_of::<Usages>(), 24);
         assert_eq!(std::mem::size_of::<RobTarget>(), 240);
-        assert_eq!(std::mem::size_of::<Declaration>(), 80);
+        assert_eq!(std::mem::size_of::<Declaration>(), 64);
     }
 
     fn usage(context: &Arc<UsageContext>, line: usize) -> Usage {
