@@ -380,8 +380,8 @@ pub fn check_program(
             let mut t = TargetCheck {
                 file: program.file().to_string(),
                 label: target.label(),
-                line: target.line,
-                column: target.column,
+                line: target.line(),
+                column: target.column(),
                 tool: None,
                 wobj: None,
                 programmed_confdata: target.robconf_values(),

@@ -240,8 +240,8 @@ fn failing_targets_exit_3_unless_partial() {
     for (a, b) in prog_o.robtargets().iter().zip(prog_n.robtargets()) {
         if a.label() == "pPick" || a.is_placeholder() {
             assert_eq!(
-                prog_o.text(a.span),
-                prog_n.text(b.span),
+                prog_o.text(a.span()),
+                prog_n.text(b.span()),
                 "failed/placeholder targets stay unchanged"
             );
         }

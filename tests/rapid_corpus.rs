@@ -164,7 +164,7 @@ fn weld_program_usages_and_runtime_changes() {
         .iter()
         .find(|t| t.name.as_deref() == Some("pSafeS1Weld"))
         .expect("pSafeS1Weld");
-    assert_eq!(t.line, 7);
+    assert_eq!(t.line(), 7);
     let mv = t
         .usages
         .iter()

@@ -142,7 +142,7 @@ fn fuzz_keyword_before_an_aggregate_does_not_duplicate_targets() {
     let bytes = std::fs::read(path).expect("regression sample");
     let (p, _) = rapid::parse_lenient("crash", bytes.clone());
     assert_eq!(p.to_bytes(), bytes);
-    let mut spans: Vec<_> = p.robtargets().iter().map(|t| t.span).collect();
+    let mut spans: Vec<_> = p.robtargets().iter().map(|t| t.span()).collect();
     let n = spans.len();
     spans.sort();
     spans.dedup();

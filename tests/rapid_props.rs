@@ -130,6 +130,6 @@ proptest! {
         prop_assert!((t2.quaternion_norm() - 1.0).abs() < 3e-9);
         prop_assert_eq!(t2.robconf_values(), [1.0, -2.0, 3.0, 4.0]);
         // The untouched element stays byte for byte.
-        prop_assert_eq!(again.text(again.robtargets()[1].span), p.text(p.robtargets()[1].span));
+        prop_assert_eq!(again.text(again.robtargets()[1].span()), p.text(p.robtargets()[1].span()));
     }
 }

@@ -161,8 +161,8 @@ impl TargetReport {
     pub(crate) fn blank(target: &RobTarget) -> TargetReport {
         TargetReport {
             label: target.label(),
-            line: target.line,
-            column: target.column,
+            line: target.line(),
+            column: target.column(),
             tool: None,
             wobj: None,
             status: Status::Failed,
@@ -1310,8 +1310,8 @@ pub fn confdata_fits(program: &Program, context: &[Program], comp: &Compensator)
             };
             TargetConfFit {
                 label: target.label(),
-                line: target.line,
-                column: target.column,
+                line: target.line(),
+                column: target.column(),
                 programmed: target.robconf_values(),
                 fit,
             }

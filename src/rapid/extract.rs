@@ -81,7 +81,7 @@ fn build_with(
     let (found, compact) = {
         let mut b = Builder {
             name_cache_on: fast,
-            source: &src,
+            line_feeds,
             ..Builder::default()
         };
         // At most this many robtarget literals: reserving avoids regrowing
@@ -140,7 +140,7 @@ fn build_with(
             if fast
                 && stream.len() == 0
                 && t.kind == TokenKind::Ident
-                && let Some(end) = b.plain_statement(&src, t.span.start, cutter.routine())
+                && let Some(end) = b.plain_statement(&src, t.span.start, cutter.routine(), &lines)
             {
                 lexer.jump(end);
                 continue;
@@ -291,7 +291,7 @@ struct Builder<'a> {
     /// Reused storage for the arguments of an instruction.
     args: Args,
     /// The routine of the last declaration read in one, and its shared name.
-    routine_name: Option<(std::rc::Rc<str>, Arc<str>)>,
+    routine_name: Option<(std::rc::Rc<str>, Arc<String>)>,
     /// The last resolutions of names, by a hash of the name ([`name_slot`]): (name, routine
     /// as the address of its shared name, declaration). Moves name the same speed, zone, tool
     /// and work object again and again; this answers them from a few kilobytes instead of the
@@ -303,8 +303,8 @@ struct Builder<'a> {
     /// Statements read from their bytes ([`Builder::compact_declaration`],
     /// [`Builder::plain_statement`]).
     from_bytes: usize,
-    /// The source (where [`Builder::defer`] counts the statements that may follow).
-    source: &'a [u8],
+    /// Line feeds of the source (how many statements [`Builder::defer`] may expect).
+    line_feeds: usize,
 }
 
 /// A name resolved from a routine (the address of its shared name, null at module level).
@@ -362,6 +362,9 @@ struct Literals {
     refs: u32,
     list: List,
 }
+
+/// Room [`Builder::defer`] makes for the first statements kept.
+const FIRST_DEFERRED: usize = 16;
 
 /// [`Deferred::routine`] of a statement at module level.
 const NO_ROUTINE: u32 = u32::MAX;
@@ -1046,12 +1049,19 @@ impl<'a> Builder<'a> {
             }
             let span = s.range_span(st.start, st.end);
             let after_dot = st.start > 0 && s.is_op(st.start - 1, b".");
-            self.defer(span, &st.routine, after_dot);
+            self.defer(span, &st.routine, after_dot, lines);
         }
     }
 
-    /// Keeps the statement at `span` of routine `routine` to be read after the declarations.
-    fn defer(&mut self, span: Span, routine: &Option<std::rc::Rc<str>>, after_dot: bool) {
+    /// Keeps the statement at `span` of routine `routine` to be read after the declarations
+    /// (`lines`: the lines found so far).
+    fn defer(
+        &mut self,
+        span: Span,
+        routine: &Option<std::rc::Rc<str>>,
+        after_dot: bool,
+        lines: &LineIndex,
+    ) {
         let routine = match routine {
             None => NO_ROUTINE,
             Some(r) => match self.routines.last() {
@@ -1063,12 +1073,16 @@ impl<'a> Builder<'a> {
             },
         };
         if self.deferred.len() == self.deferred.capacity() {
-            // Most statements kept from here on end at a `;` of the rest of the source (a
-            // move does): room for that many at once, where doubling would allocate up to 4×
-            // what the list holds (a move is 16 bytes of it). Half as many again at least, when
-            // statements without their own `;` (`ENDIF`) have used that room up.
-            let rest = self.source.get(span.start..).unwrap_or_default();
-            let more = (count_byte(rest, b';') + 1).max(self.deferred.len() / 2);
+            // Code has a statement a line, mostly: once a few statements are kept (the module
+            // header is one, before the declarations), room for one per line left at once,
+            // where doubling would allocate up to 4× what the list holds (a move is 16 bytes
+            // of it). Half as many again at least, when lines of several statements have used
+            // that room up.
+            let left = (self.line_feeds + 1).saturating_sub(lines.lines_found()) + 1;
+            let more = match self.deferred.len() {
+                0 => FIRST_DEFERRED,
+                kept => left.max(kept / 2),
+            };
             self.deferred.reserve_exact(more);
         }
         // Sources are at most `u32::MAX` bytes (`build_within`).
@@ -1096,6 +1110,7 @@ impl<'a> Builder<'a> {
         src: &[u8],
         at: usize,
         routine: &Option<std::rc::Rc<str>>,
+        lines: &LineIndex,
     ) -> Option<usize> {
         use super::lexer::{ident_end, number_end};
         use super::parser::is_block_keyword;
@@ -1142,7 +1157,7 @@ impl<'a> Builder<'a> {
                     i += 1;
                 }
                 b';' if depth == 0 => {
-                    self.defer(Span::new(at, i + 1), routine, false);
+                    self.defer(Span::new(at, i + 1), routine, false, lines);
                     self.from_bytes += 1;
                     return Some(i + 1);
                 }
@@ -1373,11 +1388,11 @@ impl<'a> Builder<'a> {
 
     /// Recognises `[LOCAL|TASK] CONST|PERS|VAR type name[{dims}] [:= init];`.
     /// The shared name of the routine `r` for its declarations (one allocation per routine).
-    fn routine_name(&mut self, r: &std::rc::Rc<str>) -> Arc<str> {
+    fn routine_name(&mut self, r: &std::rc::Rc<str>) -> Arc<String> {
         match &self.routine_name {
             Some((rc, name)) if std::rc::Rc::ptr_eq(rc, r) => name.clone(),
             _ => {
-                let name: Arc<str> = Arc::from(&**r);
+                let name = Arc::new(r.to_string());
                 self.routine_name = Some((r.clone(), name.clone()));
                 name
             }
@@ -1527,7 +1542,10 @@ impl<'a> Builder<'a> {
                     // used wherever the array is.
                     Item::Other(span) if is_rt && is_identifier(span.slice(s.src)) => {
                         let routine = self.found.decls[d].routine.clone();
-                        let to_decl = self.resolve_name(span.slice(s.src), routine.as_deref());
+                        let to_decl = self.resolve_name(
+                            span.slice(s.src),
+                            routine.as_deref().map(|r| r.as_str()),
+                        );
                         self.element_links
                             .insert((d, path.clone()), self.found.links.len());
                         self.found.links.push(DataLink {
@@ -2763,7 +2781,7 @@ mod tests {
             let (p, _) = build(&name, src.clone());
             for t in p.robtargets() {
                 // The literal's tokens, walked as the parser walks an aggregate.
-                let toks = Lexer::at(&src[..t.span.end], t.span.start);
+                let toks = Lexer::at(&src[..t.span().end], t.span().start);
                 let (s, problem) = Stream::new(&src, toks, |_| {});
                 assert!(problem.is_none(), "{name}: {}", t.label());
                 let agg = aggregate(&s, 0, &mut buf);
@@ -2786,8 +2804,8 @@ mod tests {
                     );
                 }
                 targets += 1;
-                compact += usize::from(compact_number_spans(&src, t.span, 17).is_some());
-                let first = first_number_spans(&src, t.span, 11).expect("spans");
+                compact += usize::from(compact_number_spans(&src, t.span(), 17).is_some());
+                let first = first_number_spans(&src, t.span(), 11).expect("spans");
                 assert_eq!(first[..11], spans[..11], "{name}: {}", t.label());
             }
         }

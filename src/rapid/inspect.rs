@@ -49,8 +49,8 @@ fn robtarget_json(program: &Program, t: &RobTarget) -> Value {
         "index": t.index(),
         "member": t.member(),
         "file": program.file(),
-        "line": t.line,
-        "column": t.column,
+        "line": t.line(),
+        "column": t.column(),
         "storage": storage,
         "scope": scope,
         "routine": routine,
@@ -179,7 +179,7 @@ pub fn table(program: &Program) -> String {
             .unwrap_or_else(|| "inline".into());
         let warnings: Vec<String> = program.warnings(t).iter().map(|w| w.to_string()).collect();
         rows.push([
-            t.line.to_string(),
+            t.line().to_string(),
             "robtarget".into(),
             t.label(),
             decl,

@@ -577,6 +577,11 @@ impl LineIndex {
         LineIndex { starts }
     }
 
+    /// Lines found so far (all of them once the index is complete).
+    pub(crate) fn lines_found(&self) -> usize {
+        self.starts.len()
+    }
+
     /// Returns the room reserved beyond the lines found.
     pub(crate) fn shrink_to_fit(&mut self) {
         self.starts.shrink_to_fit();

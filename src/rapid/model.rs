@@ -106,15 +106,15 @@ pub struct Declaration {
     /// Name as written (shared with the robtargets it holds).
     pub name: Arc<str>,
     /// Data type, lower-case, shared by the declarations of one type ([`Declaration::type_name`];
-    /// a thin pointer: a declaration is 64 bytes, one per target in a module of declared targets).
+    /// a thin pointer: a declaration is 56 bytes, one per target in a module of declared targets).
     pub(crate) type_name: Arc<String>,
     /// CONST/PERS/VAR.
     pub storage: Storage,
     /// LOCAL/TASK/none.
     pub scope: Scope,
     /// Routine the declaration is in, `None` at module level (shared by the declarations of
-    /// one routine).
-    pub routine: Option<Arc<str>>,
+    /// one routine; a thin pointer, as [`Declaration::type_name`]).
+    pub routine: Option<Arc<String>>,
     /// Array dimensions (empty for a scalar).
     pub dims: Dims,
     /// Line of the name ([`Declaration::line`]).
@@ -520,12 +520,13 @@ pub struct RobTarget {
     rare: Option<Box<RareParts>>,
     /// Index into [`Program::declarations`] of the declaration holding the literal.
     pub declaration: Option<usize>,
-    /// Span of the whole literal `[...]`.
-    pub span: Span,
-    /// Line of the literal's `[`.
-    pub line: usize,
-    /// Column of the literal's `[`.
-    pub column: usize,
+    /// The whole literal `[...]` ([`RobTarget::span`]), its line and the column of its `[`
+    /// ([`RobTarget::line`], [`RobTarget::column`]): `u32` ([`MAX_SOURCE_BYTES`]), so that a
+    /// target is 224 bytes, not 240.
+    start: u32,
+    end: u32,
+    line: u32,
+    column: u32,
     /// The 17 numbers as written: x, y, z (mm), q1 (w) … q4, cf1, cf4, cf6, cfx, eax_a … eax_f.
     /// Their spans are not stored (they would double the size of a target): they are read
     /// again from the literal's text when needed ([`Program::number_spans`]).
@@ -569,13 +570,29 @@ impl RobTarget {
             name,
             rare,
             declaration,
-            span,
-            line,
-            column,
+            start: narrow(span.start),
+            end: narrow(span.end),
+            line: narrow(line),
+            column: narrow(column),
             values,
             usages: Usages::new(),
             references: 0,
         }
+    }
+
+    /// Span of the whole literal `[...]`.
+    pub fn span(&self) -> Span {
+        Span::new(self.start as usize, self.end as usize)
+    }
+
+    /// Line of the literal's `[`.
+    pub fn line(&self) -> usize {
+        self.line as usize
+    }
+
+    /// Column of the literal's `[`.
+    pub fn column(&self) -> usize {
+        self.column as usize
     }
 
     /// 1-based array index path for an element of an array declaration.
@@ -1035,7 +1052,7 @@ impl Program {
     /// [`RobTarget::values`], each with its sign (`- 5` included whole): read again from the
     /// literal's text. `None` when `target` is not a literal of this program's source.
     pub fn number_spans(&self, target: &RobTarget) -> Option<[Span; 17]> {
-        super::extract::robtarget_number_spans(&self.source, target.span)
+        super::extract::robtarget_number_spans(&self.source, target.span())
     }
 
     /// The declaration of a robtarget, if it is declared.
@@ -1113,8 +1130,8 @@ mod tests {
     fn a_target_and_its_declaration_stay_small() {
         assert_eq!(std::mem::size_of::<Usage>(), 24);
         assert_eq!(std::mem::size_of::<Usages>(), 24);
-        assert_eq!(std::mem::size_of::<RobTarget>(), 240);
-        assert_eq!(std::mem::size_of::<Declaration>(), 64);
+        assert_eq!(std::mem::size_of::<RobTarget>(), 224);
+        assert_eq!(std::mem::size_of::<Declaration>(), 56);
     }
 
     fn usage(context: &Arc<UsageContext>, line: usize) -> Usage {

@@ -7,6 +7,8 @@
 //! 1e-6 mm and quaternion components to 1e-9, trailing zeros trimmed, never
 //! `-0` and never exponent notation (unless `|v| >= 1e15`).
 
+use std::num::NonZeroU32;
+
 use super::error::RapidError;
 use super::lexer::Span;
 use super::model::{Num, Program, RobTarget};
@@ -18,19 +20,46 @@ pub const QUATERNION_DECIMALS: usize = 9;
 
 /// One replacement: the bytes of [`Edit::span`] become [`Edit::text`].
 ///
-/// The span is kept as two `u32` offsets (an edit is 24 bytes: a compensated target's 7 to
-/// 11 edits are held twice while `compensate` collects them). A span that does not fit
-/// (past [`super::model::MAX_SOURCE_BYTES`], which the parser never gives) is kept as an
-/// inverted span, which [`apply_edits`] reports as out of bounds: never a wrong offset.
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub struct Edit {
-    /// First byte replaced.
-    start: u32,
-    /// One past the last byte replaced.
-    end: u32,
-    /// Replacement text (ASCII for numbers).
-    text: EditText,
+/// An edit is 16 bytes: a compensated target's 7 to 11 edits are held while `compensate`
+/// collects them, on a large module about as many bytes as the source. A text of up to 12
+/// bytes (the numbers of a compensated target as written, `-1234.567891`, `-0.707106781`;
+/// one of 12 bytes must not start with a control character below 12) replacing at most 30
+/// bytes that start in the first 128 MiB of the source is held in place; any other edit (a longer text or span, a later offset) is held on the
+/// heap, the same edit all the same. A span that does not fit `u32` offsets (past
+/// [`super::model::MAX_SOURCE_BYTES`], which the parser never gives) is kept as an inverted
+/// span, which [`apply_edits`] reports as out of bounds: never a wrong offset.
+#[derive(Clone, PartialEq, Eq)]
+pub struct Edit(EditRepr);
+
+/// The two forms of an [`Edit`]; each edit has exactly one ([`Edit::with_text`] picks it), so
+/// comparing forms compares edits.
+#[derive(Clone, PartialEq, Eq)]
+enum EditRepr {
+    /// `packed`: the first byte replaced in the low [`SHORT_OFFSET_BITS`] bits and the span's
+    /// length plus one above them (never zero: the niche that keeps the enum in 16 bytes);
+    /// `text`: the text ([`inline_text`]).
+    Short {
+        packed: NonZeroU32,
+        text: [u8; INLINE_TEXT],
+    },
+    /// Any other edit.
+    Long(Box<LongEdit>),
 }
+
+/// An [`Edit`] that is not held in place.
+#[derive(Clone, PartialEq, Eq)]
+struct LongEdit {
+    start: u32,
+    end: u32,
+    text: String,
+}
+
+/// Bits of an in-place edit's offset; the 5 above hold its span's length plus one (at most 30).
+const SHORT_OFFSET_BITS: u32 = 27;
+/// The offset of an in-place edit in its packed word.
+const SHORT_OFFSET_MASK: u32 = (1 << SHORT_OFFSET_BITS) - 1;
+/// Longest span an in-place edit replaces.
+const SHORT_SPAN: u32 = (1 << (32 - SHORT_OFFSET_BITS)) - 2;
 
 impl Edit {
     /// An edit replacing `span` by `text`.
@@ -38,67 +67,144 @@ impl Edit {
         Edit::with_text(span, EditText::from(text.into().as_str()))
     }
 
+    /// The edit replacing `span` by `text`, in place when it fits (see the type's doc).
+    #[inline]
     fn with_text(span: Span, text: EditText) -> Edit {
-        match (u32::try_from(span.start), u32::try_from(span.end)) {
-            (Ok(start), Ok(end)) => Edit { start, end, text },
-            // Inverted: `apply_edits` rejects it (see the type's doc).
-            _ => Edit {
-                start: u32::MAX,
-                end: 0,
-                text,
-            },
+        // Wraps for an inverted span: not in place.
+        let len = span.end.wrapping_sub(span.start);
+        if let EditText::Inline(bytes) = text
+            && span.start <= SHORT_OFFSET_MASK as usize
+            && len <= SHORT_SPAN as usize
+            && let Some(packed) =
+                NonZeroU32::new(span.start as u32 | ((len as u32 + 1) << SHORT_OFFSET_BITS))
+        {
+            return Edit(EditRepr::Short {
+                packed,
+                text: bytes,
+            });
         }
+        let (start, end) = match (u32::try_from(span.start), u32::try_from(span.end)) {
+            (Ok(start), Ok(end)) => (start, end),
+            // Inverted: `apply_edits` rejects it (see the type's doc).
+            _ => (u32::MAX, 0),
+        };
+        Edit(EditRepr::Long(Box::new(LongEdit {
+            start,
+            end,
+            text: text.into_string(),
+        })))
     }
 
     /// Bytes replaced (an inverted span for one that did not fit, see the type's doc).
     pub fn span(&self) -> Span {
-        Span::new(self.start as usize, self.end as usize)
+        let (start, end, _) = self.parts();
+        Span::new(start as usize, end as usize)
     }
 
     /// The replacement text.
     pub fn text(&self) -> &str {
-        self.text.as_str()
+        match &self.0 {
+            // The bytes of a whole `&str` (see `EditText`): valid UTF-8.
+            EditRepr::Short { text, .. } => {
+                std::str::from_utf8(inline_text(text)).unwrap_or_default()
+            }
+            EditRepr::Long(l) => &l.text,
+        }
+    }
+
+    /// The first byte replaced, one past the last, and the replacement's bytes (no UTF-8
+    /// check: what [`apply_edits`] copies).
+    #[inline]
+    fn parts(&self) -> (u32, u32, &[u8]) {
+        match &self.0 {
+            EditRepr::Short { packed, text } => {
+                let start = packed.get() & SHORT_OFFSET_MASK;
+                // The length plus one is at least 1 and the sum below 2^28: no overflow.
+                let end = start + (packed.get() >> SHORT_OFFSET_BITS) - 1;
+                (start, end, inline_text(text))
+            }
+            EditRepr::Long(l) => (l.start, l.end, l.text.as_bytes()),
+        }
     }
 }
 
-/// Bytes an [`EditText`] holds without a heap allocation: the numbers of a compensated
-/// target as written (`-1234.567891`, `-0.707106781`: 12 bytes) with room to spare. A longer
-/// text ([`fixed_by_integers`] writes up to a sign, 16 digits and a point) goes to the heap.
-const INLINE_TEXT: usize = 14;
+impl std::fmt::Debug for Edit {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Edit")
+            .field("span", &self.span())
+            .field("text", &self.text())
+            .finish()
+    }
+}
 
-/// The text of an [`Edit`]: short texts (the numbers of a compensated target, 7 to 11 per
-/// target) inline (right-aligned, zeros before), so an edit is 24 bytes and no allocation; longer ones on the heap (boxed
-/// twice so that the rare case does not make every edit larger).
+/// Bytes of text an in-place [`Edit`] holds: the numbers of a compensated target as written
+/// (`-1234.567891`, `-0.707106781`: 12 bytes). A longer text ([`fixed_by_integers`] writes up
+/// to a sign, 16 digits and a point) goes to the heap.
+const INLINE_TEXT: usize = 12;
+
+/// The text held in place: a text of `n` < 12 bytes is right-aligned with `n` in the first
+/// byte and NULs between; one of 12 bytes fills them all, its first byte (at least 12) telling
+/// it apart. One load and a comparison, where counting the NULs before a right-aligned text
+/// cost 40 % more instructions in a rewrite.
+#[inline]
+fn inline_text(text: &[u8; INLINE_TEXT]) -> &[u8] {
+    let first = usize::from(text[0]);
+    let len = if first < INLINE_TEXT {
+        first
+    } else {
+        INLINE_TEXT
+    };
+    &text[INLINE_TEXT - len..]
+}
+
+/// `bytes` holding a text of `len` bytes right-aligned, NULs before it, made an in-place text
+/// ([`inline_text`]): `len` in the first byte when it is free.
+#[inline]
+fn with_len(mut bytes: [u8; INLINE_TEXT], len: usize) -> [u8; INLINE_TEXT] {
+    if len < INLINE_TEXT {
+        bytes[0] = len as u8;
+    }
+    bytes
+}
+
+/// Whether `text` can be held in place ([`inline_text`]).
+#[inline]
+fn fits_inline(text: &[u8]) -> bool {
+    text.len() < INLINE_TEXT || (text.len() == INLINE_TEXT && usize::from(text[0]) >= INLINE_TEXT)
+}
+
+/// The in-place text of `text` (which [`fits_inline`]).
+fn inline_of(text: &[u8]) -> [u8; INLINE_TEXT] {
+    let mut bytes = [0; INLINE_TEXT];
+    bytes[INLINE_TEXT - text.len()..].copy_from_slice(text);
+    with_len(bytes, text.len())
+}
+
+/// The text of an [`Edit`] before its span is known: a short text in place ([`inline_text`]),
+/// any other on the heap.
 #[derive(Clone, PartialEq, Eq)]
 enum EditText {
-    Inline {
-        len: u8,
-        bytes: [u8; INLINE_TEXT],
-    },
+    Inline([u8; INLINE_TEXT]),
     #[allow(clippy::box_collection)]
     Heap(Box<String>),
 }
 
 impl EditText {
-    /// The bytes of the text (no UTF-8 check: what [`apply_edits`] copies).
+    /// The bytes of the text (no UTF-8 check).
+    #[cfg(test)]
     fn as_bytes(&self) -> &[u8] {
         match self {
-            EditText::Inline { len, bytes } => {
-                &bytes[INLINE_TEXT.saturating_sub(usize::from(*len))..]
-            }
+            EditText::Inline(bytes) => inline_text(bytes),
             EditText::Heap(s) => s.as_bytes(),
         }
     }
 
     /// The text of ASCII bytes (digits, sign and point), without a UTF-8 check.
     fn from_ascii(text: &[u8]) -> EditText {
-        match u8::try_from(text.len()) {
-            Ok(len) if text.len() <= INLINE_TEXT && text.is_ascii() => {
-                let mut bytes = [0; INLINE_TEXT];
-                bytes[INLINE_TEXT - text.len()..].copy_from_slice(text);
-                EditText::Inline { len, bytes }
-            }
-            _ => EditText::from(String::from_utf8_lossy(text).as_ref()),
+        if fits_inline(text) && text.is_ascii() {
+            EditText::Inline(inline_of(text))
+        } else {
+            EditText::from(String::from_utf8_lossy(text).as_ref())
         }
     }
 
@@ -109,43 +215,51 @@ impl EditText {
         let len = buf.len().saturating_sub(from);
         if len <= INLINE_TEXT {
             // The text is right-aligned in both, and `buf` is zero before it: one copy of
-            // fixed size.
+            // fixed size (a digit, sign or point is no control character).
             let mut bytes = [0; INLINE_TEXT];
             bytes.copy_from_slice(&buf[buf.len() - INLINE_TEXT..]);
-            EditText::Inline {
-                len: len as u8,
-                bytes,
-            }
+            EditText::Inline(with_len(bytes, len))
         } else {
             EditText::from_ascii(&buf[from.min(buf.len())..])
         }
     }
 
+    #[cfg(test)]
     fn as_str(&self) -> &str {
         match self {
             // Always the bytes of a whole `&str` (see `From`): valid UTF-8.
-            EditText::Inline { .. } => std::str::from_utf8(self.as_bytes()).unwrap_or_default(),
+            EditText::Inline(_) => std::str::from_utf8(self.as_bytes()).unwrap_or_default(),
             EditText::Heap(s) => s.as_str(),
+        }
+    }
+
+    /// The text as a `String` (for an edit held on the heap).
+    fn into_string(self) -> String {
+        match self {
+            EditText::Inline(bytes) => String::from_utf8_lossy(inline_text(&bytes)).into_owned(),
+            EditText::Heap(s) => *s,
         }
     }
 }
 
 impl From<&str> for EditText {
     fn from(s: &str) -> EditText {
-        match u8::try_from(s.len()) {
-            Ok(len) if s.len() <= INLINE_TEXT => {
-                let mut bytes = [0; INLINE_TEXT];
-                bytes[INLINE_TEXT - s.len()..].copy_from_slice(s.as_bytes());
-                EditText::Inline { len, bytes }
-            }
-            _ => EditText::Heap(Box::new(s.to_string())),
+        if fits_inline(s.as_bytes()) {
+            EditText::Inline(inline_of(s.as_bytes()))
+        } else {
+            EditText::Heap(Box::new(s.to_string()))
         }
     }
 }
 
 impl std::fmt::Debug for EditText {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        std::fmt::Debug::fmt(self.as_str(), f)
+        match self {
+            EditText::Inline(bytes) => {
+                std::fmt::Debug::fmt(&String::from_utf8_lossy(inline_text(bytes)), f)
+            }
+            EditText::Heap(s) => std::fmt::Debug::fmt(s, f),
+        }
     }
 }
 
@@ -288,8 +402,24 @@ pub fn apply_edit_lists(src: &[u8], edits: &Edits) -> Result<Vec<u8>, RapidError
 /// source order come sorted: then they are written from the lists as they are (on the rayon
 /// pool for a large source); else from a sorted copy.
 fn apply_in_lists(src: &[u8], lists: &[&[Edit]]) -> Result<Vec<u8>, RapidError> {
-    let key = |e: &Edit| (e.start, e.end);
-    if lists.iter().flat_map(|l| l.iter()).is_sorted_by_key(key) {
+    let key = |e: &Edit| {
+        let (start, end, _) = e.parts();
+        (start, end)
+    };
+    // One pass: whether the edits come sorted, and how many bytes they add and remove.
+    let mut sorted = true;
+    let mut last = (0, 0);
+    let (mut added, mut removed) = (0usize, 0usize);
+    for list in lists {
+        for e in list.iter() {
+            let (start, end, text) = e.parts();
+            sorted &= (start, end) >= last;
+            last = (start, end);
+            added += text.len();
+            removed += end.saturating_sub(start) as usize;
+        }
+    }
+    if sorted {
         if on_threads(src) {
             let pieces = lists
                 .iter()
@@ -297,36 +427,48 @@ fn apply_in_lists(src: &[u8], lists: &[&[Edit]]) -> Result<Vec<u8>, RapidError> 
                 .collect();
             return apply_sorted_on_threads(src, pieces);
         }
-        return apply_sorted_lists(src, lists.iter().copied());
+        return write_sorted_lists(src, lists.iter().copied(), added, removed);
     }
     let mut sorted = lists.concat();
     sorted.sort_by_key(key);
     apply_sorted_lists(src, std::iter::once(sorted.as_slice()))
 }
 
-/// [`apply_edits`] of sorted edits in consecutive lists, in one pass: each edit checked after
-/// the one before it ([`check_next`]), each list walked as a slice (one iterator over them all
-/// cost 16 % more instructions).
+/// [`apply_edits`] of sorted edits in consecutive lists: the bytes they add and remove counted,
+/// then [`write_sorted_lists`].
 fn apply_sorted_lists<'e>(
     src: &[u8],
     lists: impl Iterator<Item = &'e [Edit]> + Clone,
 ) -> Result<Vec<u8>, RapidError> {
-    // Exactly the output's length when the edits are valid (each replaces its span).
     let (mut added, mut removed) = (0usize, 0usize);
     for list in lists.clone() {
         for e in list {
-            added += e.text.as_bytes().len();
-            removed += e.end.saturating_sub(e.start) as usize;
+            let (start, end, text) = e.parts();
+            added += text.len();
+            removed += end.saturating_sub(start) as usize;
         }
     }
+    write_sorted_lists(src, lists, added, removed)
+}
+
+/// [`apply_edits`] of sorted edits in consecutive lists that add and remove `added` and
+/// `removed` bytes, in one pass: each edit checked after the one before it ([`check_next`]),
+/// each list walked as a slice (one iterator over them all cost 16 % more instructions).
+fn write_sorted_lists<'e>(
+    src: &[u8],
+    lists: impl Iterator<Item = &'e [Edit]>,
+    added: usize,
+    removed: usize,
+) -> Result<Vec<u8>, RapidError> {
+    // Exactly the output's length when the edits are valid (each replaces its span).
     let mut out = Vec::with_capacity((src.len() + added).saturating_sub(removed));
     let mut pos = 0;
     let mut prev: Option<Span> = None;
     for list in lists {
         for e in list {
-            let span = check_next(src, e, prev)?;
+            let (span, text) = check_next(src, e, prev)?;
             out.extend_from_slice(&src[pos..span.start]);
-            out.extend_from_slice(e.text.as_bytes());
+            out.extend_from_slice(text);
             pos = span.end;
             prev = Some(span);
         }
@@ -347,9 +489,16 @@ fn on_threads(src: &[u8]) -> bool {
     src.len() >= PARALLEL_REWRITE_BYTES && rayon::current_num_threads() > 1
 }
 
-/// The edit `e` lies in `src` and after `prev`: the checks of a rewrite, edit by edit.
-fn check_next(src: &[u8], e: &Edit, prev: Option<Span>) -> Result<Span, RapidError> {
-    let span = e.span();
+/// The edit `e` lies in `src` and after `prev`: the checks of a rewrite, edit by edit. Returns
+/// its span and text.
+#[inline]
+fn check_next<'e>(
+    src: &[u8],
+    e: &'e Edit,
+    prev: Option<Span>,
+) -> Result<(Span, &'e [u8]), RapidError> {
+    let (start, end, text) = e.parts();
+    let span = Span::new(start as usize, end as usize);
     if span.start > span.end || span.end > src.len() {
         return Err(RapidError::EditOutOfBounds {
             span,
@@ -364,7 +513,7 @@ fn check_next(src: &[u8], e: &Edit, prev: Option<Span>) -> Result<Span, RapidErr
             second: span,
         });
     }
-    Ok(span)
+    Ok((span, text))
 }
 
 /// [`apply_sorted_lists`] of the consecutive `pieces` of the sorted edits on the rayon pool: all
@@ -381,8 +530,8 @@ fn apply_sorted_on_threads(src: &[u8], pieces: Vec<&[Edit]>) -> Result<Vec<u8>, 
     for (k, piece) in pieces.iter().enumerate() {
         let (mut added, mut removed) = (0usize, 0usize);
         for e in piece.iter() {
-            let span = check_next(src, e, prev)?;
-            added += e.text.as_bytes().len();
+            let (span, text) = check_next(src, e, prev)?;
+            added += text.len();
             removed += span.end - span.start;
             prev = Some(span);
         }
@@ -412,9 +561,10 @@ fn apply_sorted_on_threads(src: &[u8], pieces: Vec<&[Edit]>) -> Result<Vec<u8>, 
             at += bytes.len();
         };
         for e in piece {
-            put(&src[pos..e.start as usize]);
-            put(e.text.as_bytes());
-            pos = e.end as usize;
+            let (start, end, text) = e.parts();
+            put(&src[pos..start as usize]);
+            put(text);
+            pos = end as usize;
         }
         put(&src[pos..to]);
     });
@@ -431,7 +581,7 @@ pub fn format_fixed(v: f64, decimals: usize) -> String {
         return format!("{v:E}");
     }
     if let Some((s, _)) = fixed_by_integers(v, decimals) {
-        return s.as_str().to_string();
+        return s.into_string();
     }
     if let Some(s) = shortest_fixed(v, decimals) {
         return s;
@@ -645,10 +795,7 @@ fn inline_digits(sign: bool, int_part: u64, frac_part: u64, decimals: usize) -> 
     let all = (w << (8 * (INLINE_TEXT - len))).to_le_bytes();
     let mut bytes = [0; INLINE_TEXT];
     bytes.copy_from_slice(&all[..INLINE_TEXT]);
-    Some(EditText::Inline {
-        len: len as u8,
-        bytes,
-    })
+    Some(EditText::Inline(with_len(bytes, len)))
 }
 
 /// Fast path of [`format_fixed`]: the shortest text that reads back as `v`
@@ -729,11 +876,11 @@ fn half_step(decimals: usize) -> f64 {
     }
 }
 
-/// An edit for `num` if `new` differs from it at the written precision, and the value the
-/// number's text reads back as afterwards (the edit's text parsed, or the original value when
-/// it keeps its text).
+/// Pushes an edit for `num` to `out` if `new` differs from it at the written precision, and
+/// returns the value the number's text reads back as afterwards (the edit's text parsed, or
+/// the original value when it keeps its text).
 #[inline]
-fn number_edit_read_back(num: Num, new: f64, decimals: usize) -> (Option<Edit>, f64) {
+fn number_edit_read_back(num: Num, new: f64, decimals: usize, out: &mut Vec<Edit>) -> f64 {
     let fast = fixed_by_integers(new, decimals)
         // The shortest text reads back as `new` itself.
         .or_else(|| shortest_fixed(new, decimals).map(|text| (EditText::from(text.as_str()), new)));
@@ -746,9 +893,10 @@ fn number_edit_read_back(num: Num, new: f64, decimals: usize) -> (Option<Edit>, 
         }
     };
     if (written - num.value).abs() > half_step(decimals) {
-        (Some(Edit::with_text(num.span(), text)), written)
+        out.push(Edit::with_text(num.span(), text));
+        written
     } else {
-        (None, num.value)
+        num.value
     }
 }
 
@@ -782,7 +930,7 @@ impl Program {
         robconf: Option<[i32; 4]>,
         out: &mut Vec<Edit>,
     ) -> Result<[f64; 11], RapidError> {
-        let loc = || Box::new(self.location(target.span));
+        let loc = || Box::new(self.location(target.span()));
         if target.is_placeholder() {
             return Err(RapidError::Placeholder {
                 loc: loc(),
@@ -810,40 +958,34 @@ impl Program {
         })?;
         // The spans of the numbers that may be edited: trans, rot and (when given) robconf.
         let needed = if robconf.is_some() { 11 } else { 7 };
-        let spans = super::extract::first_number_spans(&self.source, target.span, needed).ok_or(
+        let spans = super::extract::first_number_spans(&self.source, target.span(), needed).ok_or(
             RapidError::EditOutOfBounds {
-                span: target.span,
+                span: target.span(),
                 len: self.source.len(),
             },
         )?;
         let values = target.values();
         let num = |k: usize| Num::new(values[k], spans[k]).unwrap_or_default();
         let mut read_back = [0.0; 11];
-        let mut at = 0;
-        let mut push = |edit: (Option<Edit>, f64)| {
-            out.extend(edit.0);
-            read_back[at] = edit.1;
-            at += 1;
-        };
         for (k, v) in trans.into_iter().enumerate() {
-            push(number_edit_read_back(num(k), v, POSITION_DECIMALS));
+            read_back[k] = number_edit_read_back(num(k), v, POSITION_DECIMALS, out);
         }
         // A quaternion component that equals the input's own normalised value at the written
         // precision keeps its text (`0.707107` stays, though |q| ≠ 1 in the last digit).
         let q_in = normalize_quaternion(target.rot_values(), target.rot_values());
         let half_step = half_step(QUATERNION_DECIMALS);
         for (k, v) in q.into_iter().enumerate() {
-            if q_in.is_some_and(|qi| (qi[k] - v).abs() <= half_step) {
-                push((None, values[3 + k]));
-                continue;
-            }
-            push(number_edit_read_back(num(3 + k), v, QUATERNION_DECIMALS));
+            read_back[3 + k] = if q_in.is_some_and(|qi| (qi[k] - v).abs() <= half_step) {
+                values[3 + k]
+            } else {
+                number_edit_read_back(num(3 + k), v, QUATERNION_DECIMALS, out)
+            };
         }
         for k in 0..4 {
-            match robconf {
-                Some(cf) => push(number_edit_read_back(num(7 + k), f64::from(cf[k]), 0)),
-                None => push((None, values[7 + k])),
-            }
+            read_back[7 + k] = match robconf {
+                Some(cf) => number_edit_read_back(num(7 + k), f64::from(cf[k]), 0, out),
+                None => values[7 + k],
+            };
         }
         Ok(read_back)
     }
@@ -1159,9 +1301,11 @@ mod tests {
         assert_eq!(spans[..3], [3, 6, 7]);
     }
 
+    /// 16 bytes (was 24: two `u32` offsets beside a 16-byte text): on the 50 MB module of the
+    /// throughput bench the edits are 0.63 B per source byte instead of 0.95.
     #[test]
-    fn an_edit_is_24_bytes() {
-        assert_eq!(std::mem::size_of::<Edit>(), 24);
+    fn an_edit_is_16_bytes() {
+        assert_eq!(std::mem::size_of::<Edit>(), 16);
         // A span past `u32` offsets is refused when applied, never cut to a wrong offset.
         let far = Edit::new(Span::new(1 << 33, (1 << 33) + 1), "1");
         assert_eq!(far.span(), Span::new(u32::MAX as usize, 0));
@@ -1171,6 +1315,55 @@ mod tests {
         ));
         let long = "-1234567890.123456";
         assert_eq!(Edit::new(Span::new(0, 1), long).text(), long);
+    }
+
+    /// Edits in place and on the heap read back as they were made, compare as edits, and
+    /// rewrite alike: texts of 0 to 12 bytes in place, longer ones, 12 bytes starting with a
+    /// control character below 12, spans of more than 30 bytes and offsets from 128 MiB on on
+    /// the heap.
+    #[test]
+    fn edits_read_back_in_either_form() {
+        let in_place = |e: &Edit| matches!(e.0, EditRepr::Short { .. });
+        let far = 1usize << 27;
+        let cases: [(Span, &str, bool); 14] = [
+            (Span::new(0, 0), "", true),
+            (Span::new(3, 3), "x", true),
+            (Span::new(5, 9), "-0.707106781", true),
+            (Span::new(5, 35), "123456789012", true),
+            (Span::new(5, 36), "1", false),
+            (Span::new(5, 9), "-12345.678912", false),
+            (Span::new(5, 9), "a\0b", true),
+            (Span::new(5, 9), "\0", true),
+            (Span::new(5, 9), "\u{b}23456789012", false),
+            (Span::new(5, 9), "\u{c}23456789012", true),
+            (Span::new(far - 1, far + 29), "7", true),
+            (Span::new(far, far + 1), "7", false),
+            (Span::new(9, 4), "7", false),
+            (Span::new(4, 4), "é", true),
+        ];
+        for (span, text, short) in cases {
+            let e = Edit::new(span, text);
+            assert_eq!((e.span(), e.text()), (span, text), "{e:?}");
+            assert_eq!(in_place(&e), short, "{e:?}");
+            assert_eq!(e.clone(), e);
+            assert_ne!(e, Edit::new(span, format!("{text}0")));
+            assert_eq!(e.parts().2, text.as_bytes());
+        }
+        // One source, edits of both forms.
+        let src = b"[[1.5,-2,3],[1,0,0,0]] and the rest of the line, long enough to be replaced";
+        let edits = [
+            Edit::new(Span::new(2, 5), "-0.707106781"),
+            Edit::new(Span::new(6, 8), "-12345.678912"),
+            Edit::new(Span::new(23, 72), "!"),
+        ];
+        assert_eq!(
+            edits.iter().map(in_place).collect::<Vec<_>>(),
+            [true, false, false]
+        );
+        assert_eq!(
+            apply_edits(src, &edits).unwrap(),
+            b"[[-0.707106781,-12345.678912,3],[1,0,0,0]] !ced"
+        );
     }
 
     #[test]
