@@ -400,34 +400,38 @@ pub fn apply_edit_lists(src: &[u8], edits: &Edits) -> Result<Vec<u8>, RapidError
 
 /// [`apply_edits`] of the edits of consecutive `lists`, in that order. Edits of the targets in
 /// source order come sorted: then they are written from the lists as they are (on the rayon
-/// pool for a large source); else from a sorted copy.
+/// pool for a large source; else after one pass that checks the order and counts the bytes
+/// they add and remove); else from a sorted copy.
 fn apply_in_lists(src: &[u8], lists: &[&[Edit]]) -> Result<Vec<u8>, RapidError> {
     let key = |e: &Edit| {
         let (start, end, _) = e.parts();
         (start, end)
     };
-    // One pass: whether the edits come sorted, and how many bytes they add and remove.
-    let mut sorted = true;
-    let mut last = (0, 0);
-    let (mut added, mut removed) = (0usize, 0usize);
-    for list in lists {
-        for e in list.iter() {
-            let (start, end, text) = e.parts();
-            sorted &= (start, end) >= last;
-            last = (start, end);
-            added += text.len();
-            removed += end.saturating_sub(start) as usize;
-        }
-    }
-    if sorted {
-        if on_threads(src) {
+    if on_threads(src) {
+        if lists.iter().flat_map(|l| l.iter()).is_sorted_by_key(key) {
             let pieces = lists
                 .iter()
                 .flat_map(|l| l.chunks(REWRITE_PIECE_EDITS))
                 .collect();
             return apply_sorted_on_threads(src, pieces);
         }
-        return write_sorted_lists(src, lists.iter().copied(), added, removed);
+    } else {
+        // One pass: whether the edits come sorted, and how many bytes they add and remove.
+        let mut sorted = true;
+        let mut last = (0, 0);
+        let (mut added, mut removed) = (0usize, 0usize);
+        for list in lists {
+            for e in list.iter() {
+                let (start, end, text) = e.parts();
+                sorted &= (start, end) >= last;
+                last = (start, end);
+                added += text.len();
+                removed += end.saturating_sub(start) as usize;
+            }
+        }
+        if sorted {
+            return write_sorted_lists(src, lists.iter().copied(), added, removed);
+        }
     }
     let mut sorted = lists.concat();
     sorted.sort_by_key(key);
