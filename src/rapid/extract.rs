@@ -23,9 +23,9 @@ use super::error::{Location, RapidError, SyntaxProblem, decode_text};
 use super::instructions::{self, RUNTIME_FUNCTIONS};
 use super::lexer::{Lexer, LineIndex, Span, TokenKind, number_value};
 use super::model::{
-    DataLink, DataLinkKind, Declaration, Dim, Displacement, JointTarget, ModuleHeader, Num, Pose,
-    Program, RobTarget, RuntimeChange, Scope, Storage, TargetRole, ToolData, Usage, UsageContext,
-    Usages, WobjData, narrow,
+    DataLink, DataLinkKind, Declaration, Dim, Dims, Displacement, JointTarget, ModuleHeader, Num,
+    Pose, Program, RobTarget, RuntimeChange, Scope, Storage, TargetRole, ToolData, Usage,
+    UsageContext, Usages, WobjData, narrow,
 };
 use super::parser::{
     Agg, AggBuf, Args, Cutter, Item, Stmt, Stream, aggregate, arguments, arguments_into,
@@ -81,6 +81,7 @@ fn build_with(
     let (found, compact) = {
         let mut b = Builder {
             name_cache_on: fast,
+            line_feeds,
             ..Builder::default()
         };
         // At most this many robtarget literals: reserving avoids regrowing
@@ -90,6 +91,9 @@ fn build_with(
         // declarations, so that they are not copied as the vector doubles (a large block's
         // untouched pages take no memory, and what is not used is given back at the end).
         b.found.decls.reserve(brackets / 5);
+        // Each declaration has its literals' entry: as many (they are 16 bytes each; doubling
+        // would allocate up to 4× what they hold).
+        b.lits.reserve(brackets / 5);
         // And as many names (h20c): the table never grows, which would hash every name
         // again, reading it from a source too large for the caches.
         b.names.reserve(brackets / 5);
@@ -135,7 +139,7 @@ fn build_with(
             if fast
                 && stream.len() == 0
                 && t.kind == TokenKind::Ident
-                && let Some(end) = b.plain_statement(&src, t.span.start, cutter.routine())
+                && let Some(end) = b.plain_statement(&src, t.span.start, cutter.routine(), &lines)
             {
                 lexer.jump(end);
                 continue;
@@ -278,7 +282,7 @@ struct Builder<'a> {
     /// The context of the last instruction (moves in a row mostly share one).
     last_context: Option<Arc<UsageContext>>,
     /// The type names of the declarations, one shared text each.
-    type_names: Vec<Arc<str>>,
+    type_names: Vec<Arc<String>>,
     /// The statements that are not declarations, read once all declarations are known.
     deferred: Vec<Deferred>,
     /// Routines of the deferred statements.
@@ -286,7 +290,7 @@ struct Builder<'a> {
     /// Reused storage for the arguments of an instruction.
     args: Args,
     /// The routine of the last declaration read in one, and its shared name.
-    routine_name: Option<(std::rc::Rc<str>, Arc<str>)>,
+    routine_name: Option<(std::rc::Rc<str>, Arc<String>)>,
     /// The last resolutions of names, by a hash of the name ([`name_slot`]): (name, routine
     /// as the address of its shared name, declaration). Moves name the same speed, zone, tool
     /// and work object again and again; this answers them from a few kilobytes instead of the
@@ -303,6 +307,8 @@ struct Builder<'a> {
     /// ([`Builder::plain_statement`]) and read again from them ([`Builder::plain_move`]): a
     /// plain move counts twice.
     from_bytes: usize,
+    /// Line feeds of the source (how many statements [`Builder::defer`] may expect).
+    line_feeds: usize,
 }
 
 /// A name resolved from a routine (the address of its shared name, null at module level).
@@ -360,6 +366,9 @@ struct Literals {
     refs: u32,
     list: List,
 }
+
+/// Room [`Builder::defer`] makes for the first statements kept.
+const FIRST_DEFERRED: usize = 16;
 
 /// [`Deferred::routine`] of a statement at module level.
 const NO_ROUTINE: u32 = u32::MAX;
@@ -1025,11 +1034,11 @@ impl<'a> Builder<'a> {
     }
 
     /// The shared text of a declaration's type name.
-    fn type_name(&mut self, name: std::borrow::Cow<'static, str>) -> Arc<str> {
-        if let Some(t) = self.type_names.iter().find(|t| ***t == *name) {
+    fn type_name(&mut self, name: std::borrow::Cow<'static, str>) -> Arc<String> {
+        if let Some(t) = self.type_names.iter().find(|t| t.as_str() == name) {
             return t.clone();
         }
-        let t: Arc<str> = Arc::from(name);
+        let t = Arc::new(name.into_owned());
         self.type_names.push(t.clone());
         t
     }
@@ -1084,12 +1093,19 @@ impl<'a> Builder<'a> {
             }
             let span = s.range_span(st.start, st.end);
             let after_dot = st.start > 0 && s.is_op(st.start - 1, b".");
-            self.defer(span, &st.routine, after_dot);
+            self.defer(span, &st.routine, after_dot, lines);
         }
     }
 
-    /// Keeps the statement at `span` of routine `routine` to be read after the declarations.
-    fn defer(&mut self, span: Span, routine: &Option<std::rc::Rc<str>>, after_dot: bool) {
+    /// Keeps the statement at `span` of routine `routine` to be read after the declarations
+    /// (`lines`: the lines found so far).
+    fn defer(
+        &mut self,
+        span: Span,
+        routine: &Option<std::rc::Rc<str>>,
+        after_dot: bool,
+        lines: &LineIndex,
+    ) {
         let routine = match routine {
             None => NO_ROUTINE,
             Some(r) => match self.routines.last() {
@@ -1100,6 +1116,19 @@ impl<'a> Builder<'a> {
                 }
             },
         };
+        if self.deferred.len() == self.deferred.capacity() {
+            // Code has a statement a line, mostly: once a few statements are kept (the module
+            // header is one, before the declarations), room for one per line left at once,
+            // where doubling would allocate up to 4× what the list holds (a move is 16 bytes
+            // of it). Half as many again at least, when lines of several statements have used
+            // that room up.
+            let left = (self.line_feeds + 1).saturating_sub(lines.lines_found()) + 1;
+            let more = match self.deferred.len() {
+                0 => FIRST_DEFERRED,
+                kept => left.max(kept / 2),
+            };
+            self.deferred.reserve_exact(more);
+        }
         // Sources are at most `u32::MAX` bytes (`build_within`).
         self.deferred.push(Deferred {
             start: span.start as u32,
@@ -1125,6 +1154,7 @@ impl<'a> Builder<'a> {
         src: &[u8],
         at: usize,
         routine: &Option<std::rc::Rc<str>>,
+        lines: &LineIndex,
     ) -> Option<usize> {
         use super::lexer::{ident_end, number_end};
         use super::parser::is_block_keyword;
@@ -1171,7 +1201,7 @@ impl<'a> Builder<'a> {
                     i += 1;
                 }
                 b';' if depth == 0 => {
-                    self.defer(Span::new(at, i + 1), routine, false);
+                    self.defer(Span::new(at, i + 1), routine, false, lines);
                     self.from_bytes += 1;
                     return Some(i + 1);
                 }
@@ -1260,7 +1290,7 @@ impl<'a> Builder<'a> {
             storage,
             scope,
             routine: routine.as_ref().map(|r| self.routine_name(r)),
-            dims: Box::default(),
+            dims: Dims::default(),
             line: narrow(lines.line(name_start)),
             start: narrow(at),
             end: narrow(end),
@@ -1555,11 +1585,11 @@ impl<'a> Builder<'a> {
 
     /// Recognises `[LOCAL|TASK] CONST|PERS|VAR type name[{dims}] [:= init];`.
     /// The shared name of the routine `r` for its declarations (one allocation per routine).
-    fn routine_name(&mut self, r: &std::rc::Rc<str>) -> Arc<str> {
+    fn routine_name(&mut self, r: &std::rc::Rc<str>) -> Arc<String> {
         match &self.routine_name {
             Some((rc, name)) if std::rc::Rc::ptr_eq(rc, r) => name.clone(),
             _ => {
-                let name: Arc<str> = Arc::from(&**r);
+                let name = Arc::new(r.to_string());
                 self.routine_name = Some((r.clone(), name.clone()));
                 name
             }
@@ -1624,7 +1654,7 @@ impl<'a> Builder<'a> {
             storage,
             scope,
             routine: st.routine.as_ref().map(|r| self.routine_name(r)),
-            dims: dims.into_boxed_slice(),
+            dims: Dims::from(dims),
             line: narrow(lines.line(s.span(name_at).start)),
             start: narrow(s.range_span(st.start, st.end).start),
             end: narrow(s.range_span(st.start, st.end).end),
@@ -1709,7 +1739,10 @@ impl<'a> Builder<'a> {
                     // used wherever the array is.
                     Item::Other(span) if is_rt && is_identifier(span.slice(s.src)) => {
                         let routine = self.found.decls[d].routine.clone();
-                        let to_decl = self.resolve_name(span.slice(s.src), routine.as_deref());
+                        let to_decl = self.resolve_name(
+                            span.slice(s.src),
+                            routine.as_deref().map(|r| r.as_str()),
+                        );
                         self.element_links
                             .insert((d, path.clone()), self.found.links.len());
                         self.found.links.push(DataLink {
@@ -3091,7 +3124,7 @@ mod tests {
             let (p, _) = build(&name, src.clone());
             for t in p.robtargets() {
                 // The literal's tokens, walked as the parser walks an aggregate.
-                let toks = Lexer::at(&src[..t.span.end], t.span.start);
+                let toks = Lexer::at(&src[..t.span().end], t.span().start);
                 let (s, problem) = Stream::new(&src, toks, |_| {});
                 assert!(problem.is_none(), "{name}: {}", t.label());
                 let agg = aggregate(&s, 0, &mut buf);
@@ -3114,8 +3147,8 @@ mod tests {
                     );
                 }
                 targets += 1;
-                compact += usize::from(compact_number_spans(&src, t.span, 17).is_some());
-                let first = first_number_spans(&src, t.span, 11).expect("spans");
+                compact += usize::from(compact_number_spans(&src, t.span(), 17).is_some());
+                let first = first_number_spans(&src, t.span(), 11).expect("spans");
                 assert_eq!(first[..11], spans[..11], "{name}: {}", t.label());
             }
         }
