@@ -314,6 +314,8 @@ pub struct Ik {
     model_name: String,
     /// World → joint-1 frame (everything before the first joint rotation).
     base: Pose,
+    /// `base.inverse()`, computed once.
+    base_inv: Pose,
     /// `u_i = q_i + offset_i` are the angles of the normalised chain.
     offset: [f64; 6],
     /// Link 1 translation `(a1, b1, d1)` after `Rz(u1)`.
@@ -356,8 +358,62 @@ fn ry(a: f64) -> Matrix3<f64> {
     Matrix3::new(c, 0.0, s, 0.0, 1.0, 0.0, -s, 0.0, c)
 }
 
+/// The whole turns `k = from, from + 1, …` (`n` of them) that bring joint value `v` within
+/// `limits` ([`Ik::candidates`]), the 17 nearest `target` at most.
+#[inline]
+fn candidate_turns((lo, hi): (f64, f64), v: f64, target: f64) -> (f64, usize) {
+    let a = (lo - LIMIT_MARGIN_RAD - v) / TAU;
+    let b = (hi + LIMIT_MARGIN_RAD - v) / TAU;
+    // `v` alone (a joint whose range is below two turns, or a value far from a wide range's
+    // ends): ceil(a) = floor(b) = ±0, one value; `from + 0.0` is +0 whichever zero it is.
+    if a > -1.0 && a <= 0.0 && b >= 0.0 && b < 1.0 {
+        return (0.0, 1);
+    }
+    candidate_turns_by_rounding(a, b, v, target)
+}
+
+/// [`candidate_turns`] in general, from `a = (lo − margin − v) / 2π`, `b = (hi + margin − v) / 2π`.
+#[inline]
+fn candidate_turns_by_rounding(a: f64, b: f64, v: f64, target: f64) -> (f64, usize) {
+    let kmin = a.ceil();
+    let kmax = b.floor();
+    if kmax >= kmin {
+        let kc = ((target - v) / TAU).round().clamp(kmin, kmax);
+        let from = (kc - 8.0).max(kmin);
+        let to = (kc + 8.0).min(kmax);
+        (from, (to - from) as usize + 1)
+    } else {
+        (0.0, 0)
+    }
+}
+
+/// `dl.atan2(rho)`, bit for bit, without the call when `dl` is a zero and `rho` positive
+/// (`atan2(±0, x > 0) = ±0`): the IRB 140 and IRB 120 have no lateral offset.
+#[inline(always)]
+fn lateral_angle(dl: f64, rho: f64) -> f64 {
+    if dl == 0.0 && rho > 0.0 {
+        dl
+    } else {
+        dl.atan2(rho)
+    }
+}
+
 /// Wraps an angle into [−π, π).
+#[inline]
 fn wrap(a: f64) -> f64 {
+    let t = (a + PI) / TAU;
+    // Already in range (the closed form's angles nearly always are): the floor is +0, and
+    // `a − TAU · 0` keeps the bits of the general form (a −0 quotient takes that form).
+    if t > 0.0 && t < 1.0 {
+        a - TAU * 0.0
+    } else {
+        wrap_by_floor(a)
+    }
+}
+
+/// [`wrap`] in general.
+#[inline]
+fn wrap_by_floor(a: f64) -> f64 {
     a - TAU * ((a + PI) / TAU).floor()
 }
 
@@ -555,6 +611,7 @@ impl Ik {
         let ik = Ik {
             model_name: model.name.clone(),
             base: fixed[0],
+            base_inv: fixed[0].inverse(),
             offset,
             t1: tr[0],
             t2: tr[1],
@@ -709,7 +766,7 @@ impl Ik {
         // tool0 → the last joint frame (ABB's tool0 is that frame turned about z, SPEC §2.2).
         let last_r = flange.r * self.flange.r.transpose();
         let wc_world = flange.t - last_r * self.flange.t;
-        let p = self.base.inverse().transform_point(&wc_world);
+        let p = self.base_inv.transform_point(&wc_world);
         let r = p.x.hypot(p.y);
         let dl = self.lateral;
         let (a1, d1, a2, l3) = (self.t1.x, self.t1.z, self.t2.x, self.l3);
@@ -728,7 +785,7 @@ impl Ik {
             (r * r - dl * dl).max(0.0).sqrt()
         };
         let front_distance = (rho_abs - a1).hypot(d1 - p.z);
-        let rb = self.base.r.transpose();
+        let rb = self.base_inv.r;
         let target_r = rb * last_r;
         Ok(Ok(Prelude {
             p: [p.x, p.y, p.z],
@@ -755,7 +812,7 @@ impl Ik {
         let u1 = if shoulder_free {
             hint[0] + self.offset[0] + if s < 0.0 { PI } else { 0.0 }
         } else {
-            py.atan2(px) - dl.atan2(rho)
+            py.atan2(px) - lateral_angle(dl, rho)
         };
         let x = rho - a1;
         let y = d1 - pz;
@@ -810,17 +867,7 @@ impl Ik {
     /// The values `v + 2πk` of joint `j` within its limits; for very wide ranges only the 17
     /// nearest `target` (a selection never needs more).
     fn candidates(&self, j: usize, v: f64, target: f64) -> impl Iterator<Item = f64> {
-        let (lo, hi) = self.limits[j];
-        let kmin = ((lo - LIMIT_MARGIN_RAD - v) / TAU).ceil();
-        let kmax = ((hi + LIMIT_MARGIN_RAD - v) / TAU).floor();
-        let (from, n) = if kmax >= kmin {
-            let kc = ((target - v) / TAU).round().clamp(kmin, kmax);
-            let from = (kc - 8.0).max(kmin);
-            let to = (kc + 8.0).min(kmax);
-            (from, (to - from) as usize + 1)
-        } else {
-            (0.0, 0)
-        };
+        let (from, n) = candidate_turns(self.limits[j], v, target);
         (0..n).map(move |i| v + TAU * (from + i as f64))
     }
 
@@ -1160,6 +1207,98 @@ mod tests {
             }
         }
         assert!(fit > 5000 && not > 5000, "{fit} fit, {not} not");
+    }
+
+    /// The short cuts of `wrap` and `candidate_turns` give the values of the general forms,
+    /// bit for bit: angles in range, at and next to ±π, signed zeros, several turns out; joint
+    /// values inside, at and next to the IRB 140's limits (ranges below, at and above two
+    /// turns).
+    #[test]
+    fn wrap_and_candidate_short_cuts_equal_the_general_forms() {
+        let mut rng = StdRng::seed_from_u64(8);
+        let mut angles = vec![0.0, -0.0, PI, -PI, TAU, -TAU, 1e-300, -1e-300];
+        for x in [PI, -PI, TAU, -TAU, 3.0 * PI, -3.0 * PI] {
+            let (mut up, mut down) = (x, x);
+            for _ in 0..4 {
+                (up, down) = (up.next_up(), down.next_down());
+                angles.extend([up, down]);
+            }
+        }
+        for _ in 0..100_000 {
+            angles.push(rng.random_range(-PI..PI));
+            angles.push(rng.random_range(-30.0..30.0));
+        }
+        for &a in &angles {
+            assert_eq!(wrap(a).to_bits(), wrap_by_floor(a).to_bits(), "wrap {a:e}");
+        }
+        let ik = Ik::from_model(&robots::irb140()).unwrap();
+        let mut single = 0;
+        for &(lo, hi) in ik
+            .limits
+            .iter()
+            .chain(&[(-PI, PI), (-0.5, 0.5), (-40.0, 40.0)])
+        {
+            let mut values: Vec<f64> = angles.iter().map(|&a| wrap(a)).collect();
+            for x in [lo, hi, lo + TAU, hi - TAU, lo - TAU, hi + TAU] {
+                let (mut up, mut down) = (x, x);
+                for _ in 0..4 {
+                    (up, down) = (up.next_up(), down.next_down());
+                    values.extend([up, down, up - LIMIT_MARGIN_RAD, down + LIMIT_MARGIN_RAD]);
+                }
+            }
+            for v in values {
+                let target = rng.random_range(-10.0..10.0);
+                let a = (lo - LIMIT_MARGIN_RAD - v) / TAU;
+                let b = (hi + LIMIT_MARGIN_RAD - v) / TAU;
+                let fast = candidate_turns((lo, hi), v, target);
+                let general = candidate_turns_by_rounding(a, b, v, target);
+                let list = |(from, n): (f64, usize)| -> Vec<u64> {
+                    (0..n)
+                        .map(|i| (v + TAU * (from + i as f64)).to_bits())
+                        .collect()
+                };
+                assert_eq!(list(fast), list(general), "v {v:e} in {lo}..{hi}");
+                if fast == (0.0, 1) {
+                    single += 1;
+                }
+            }
+        }
+        assert!(single > 100_000, "{single} single values");
+    }
+
+    /// `lateral_angle` is `atan2`, bit for bit, also at signed zeros on both sides.
+    #[test]
+    fn lateral_angle_equals_atan2() {
+        let mut rng = StdRng::seed_from_u64(6);
+        let mut pairs = Vec::new();
+        for dl in [0.0, -0.0, 1e-300, -1e-300, 12.5, -3.0] {
+            for rho in [
+                0.0,
+                -0.0,
+                1e-300,
+                -1e-300,
+                1.0,
+                -1.0,
+                400.0,
+                -400.0,
+                f64::INFINITY,
+            ] {
+                pairs.push((dl, rho));
+            }
+        }
+        for _ in 0..10_000 {
+            pairs.push((0.0, rng.random_range(-1000.0..1000.0)));
+        }
+        for (dl, rho) in pairs {
+            assert_eq!(
+                lateral_angle(dl, rho).to_bits(),
+                dl.atan2(rho).to_bits(),
+                "{dl:e} {rho:e}"
+            );
+        }
+        // The IRB 140's offset is exactly +0: its front solutions take the shortcut.
+        let ik = Ik::from_model(&robots::irb140()).unwrap();
+        assert_eq!(ik.lateral.to_bits(), 0);
     }
 
     /// The one-branch path of the loop ([`Ik::raw_branch`]) gives, bit for bit, the numbers

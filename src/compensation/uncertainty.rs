@@ -26,9 +26,9 @@ pub struct Uncertainty {
     /// Posterior covariance over `params` (mm², mm·rad, rad²), row by row (`Σ[a][b]` at
     /// `a * k + b`).
     cov_rows: Vec<f64>,
-    /// Its Cholesky factor `Σ = L·Lᵀ`, the lower triangle column by column (`L[a..k][a]`):
-    /// then `JΣJᵀ = |Lᵀ Jᵀ|²` costs half the full quadratic form. `None` when the
-    /// factorisation fails in rounding (the full form is used).
+    /// Its Cholesky factor `Σ = L·Lᵀ`, the lower triangle by pairs of columns
+    /// ([`pack_lower`]): then `JΣJᵀ = |Lᵀ Jᵀ|²` costs half the full quadratic form. `None`
+    /// when the factorisation fails in rounding (the full form is used).
     chol_cols: Option<Vec<f64>>,
     /// Identifies this posterior (clones share it) for the per-thread prepared chain.
     id: u64,
@@ -118,10 +118,7 @@ impl Uncertainty {
         let cov_rows = (0..k * k).map(|i| cov[(i / k, i % k)]).collect();
         let chol_cols = cov.cholesky().map(|c| {
             let l = c.unpack();
-            (0..k)
-                .flat_map(|a| (a..k).map(move |b| (b, a)))
-                .map(|ij| l[ij])
-                .collect()
+            pack_lower(k, |b, a| l[(b, a)])
         });
         Some(Uncertainty {
             params,
@@ -227,13 +224,34 @@ impl Uncertainty {
     }
 }
 
-/// `y_r = Lᵀ x_r` for the three rows `x` (`3k` values) with `L` packed column by column
-/// (`L[a..k][a]`), into `out` (`3k` values): each `y_r[a] = Σ_{b ≥ a} L[b][a]·x_r[b]`
-/// accumulated from 0 in the order of `b`, i.e. exactly the additions of a row-by-row update
-/// of `y`. Two columns at a time share the loads of `x` and keep six sums in flight (the
-/// row-by-row form updated `y` in memory in short loops).
+/// The lower triangle of a `k × k` matrix (`l(b, a)`, `b ≥ a`) as [`lower_transpose_times`]
+/// reads it: for each pair of columns `a`, `a + 1` the diagonal `L[a][a]`, then the rows
+/// `b = a + 1 … k − 1` two by two, `L[b][a], L[b][a + 1]` (the two factors of `x[b]`); a last
+/// odd column is its diagonal alone.
+fn pack_lower(k: usize, l: impl Fn(usize, usize) -> f64) -> Vec<f64> {
+    let mut out = Vec::with_capacity(k * (k + 1) / 2);
+    let mut a = 0;
+    while a + 1 < k {
+        out.push(l(a, a));
+        for b in a + 1..k {
+            out.extend([l(b, a), l(b, a + 1)]);
+        }
+        a += 2;
+    }
+    if a < k {
+        out.push(l(a, a));
+    }
+    out
+}
+
+/// `y_r = Lᵀ x_r` for the three rows `x` (`3k` values) with `L` packed by [`pack_lower`], into
+/// `out` (`3k` values): each `y_r[a] = Σ_{b ≥ a} L[b][a]·x_r[b]` accumulated from 0 in the
+/// order of `b`, i.e. exactly the additions of a row-by-row update of `y`. Two columns at a
+/// time share the loads of `x` and keep six sums in flight; their two factors of each `x[b]`
+/// sit side by side, so each row's pair of sums is one two-lane multiply-add (lane by lane the
+/// same operations as the scalar sums).
 fn lower_transpose_times<'o>(
-    cols: &[f64],
+    packed: &[f64],
     k: usize,
     x: &[f64],
     out: &'o mut [f64],
@@ -244,31 +262,26 @@ fn lower_transpose_times<'o>(
     let (y1, y2) = rest.split_at_mut(k);
     let (mut at, mut a) = (0, 0);
     while a + 1 < k {
-        // Column a has k − a entries (rows a…k−1), column a+1 the k − a − 1 after it.
-        let ca = &cols[at..at + (k - a)];
-        let cb = &cols[at + (k - a)..at + 2 * (k - a) - 1];
-        let l = ca[0];
-        let (mut p0, mut p1, mut p2) = (0.0 + l * x0[a], 0.0 + l * x1[a], 0.0 + l * x2[a]);
-        let (mut q0, mut q1, mut q2) = (0.0f64, 0.0f64, 0.0f64);
-        let m = cb.len();
-        let (ca, u0, u1, u2) = (&ca[1..], &x0[a + 1..k], &x1[a + 1..k], &x2[a + 1..k]);
-        let (ca, u0, u1, u2) = (&ca[..m], &u0[..m], &u1[..m], &u2[..m]);
-        for i in 0..m {
-            let (la, lb) = (ca[i], cb[i]);
-            p0 += la * u0[i];
-            p1 += la * u1[i];
-            p2 += la * u2[i];
-            q0 += lb * u0[i];
-            q1 += lb * u1[i];
-            q2 += lb * u2[i];
+        let m = k - a - 1;
+        let l = packed[at];
+        let (pairs, _) = packed[at + 1..at + 1 + 2 * m].as_chunks::<2>();
+        // Lane 0: column a (from its diagonal term); lane 1: column a + 1 (from 0).
+        let mut s0 = [0.0 + l * x0[a], 0.0f64];
+        let mut s1 = [0.0 + l * x1[a], 0.0f64];
+        let mut s2 = [0.0 + l * x2[a], 0.0f64];
+        let (u0, u1, u2) = (&x0[a + 1..k], &x1[a + 1..k], &x2[a + 1..k]);
+        for (((v, &u0), &u1), &u2) in pairs.iter().zip(u0).zip(u1).zip(u2) {
+            s0 = [s0[0] + v[0] * u0, s0[1] + v[1] * u0];
+            s1 = [s1[0] + v[0] * u1, s1[1] + v[1] * u1];
+            s2 = [s2[0] + v[0] * u2, s2[1] + v[1] * u2];
         }
-        (y0[a], y1[a], y2[a]) = (p0, p1, p2);
-        (y0[a + 1], y1[a + 1], y2[a + 1]) = (q0, q1, q2);
-        at += 2 * (k - a) - 1;
+        (y0[a], y1[a], y2[a]) = (s0[0], s1[0], s2[0]);
+        (y0[a + 1], y1[a + 1], y2[a + 1]) = (s0[1], s1[1], s2[1]);
+        at += 1 + 2 * m;
         a += 2;
     }
     if a < k {
-        let l = cols[at];
+        let l = packed[at];
         (y0[a], y1[a], y2[a]) = (0.0 + l * x0[a], 0.0 + l * x1[a], 0.0 + l * x2[a]);
     }
     (y0, y1, y2)
@@ -396,13 +409,13 @@ mod tests {
         use rand::{RngExt, SeedableRng};
         let mut rng = StdRng::seed_from_u64(3);
         for k in 1..=30 {
-            // L[b][a], a ≤ b, row-packed for the reference, column-packed for the product.
+            // L[b][a], a ≤ b, row-packed for the reference, packed by pairs of columns for
+            // the product.
             let l: Vec<Vec<f64>> = (0..k)
                 .map(|b| (0..=b).map(|_| rng.random_range(-2.0..2.0)).collect())
                 .collect();
-            let cols: Vec<f64> = (0..k)
-                .flat_map(|a| (a..k).map(|b| l[b][a]).collect::<Vec<_>>())
-                .collect();
+            let cols = pack_lower(k, |b, a| l[b][a]);
+            assert_eq!(cols.len(), k * (k + 1) / 2);
             for _ in 0..50 {
                 let x: Vec<f64> = (0..3 * k).map(|_| rng.random_range(-1e3..1e3)).collect();
                 let mut want = vec![0.0; 3 * k];
