@@ -636,6 +636,9 @@ pub struct CompiledChain {
     fixed: Vec<Pose>,
     /// Per joint rotation: (joint index, constant angle offset, axis).
     joints: Vec<(usize, f64, OpKind)>,
+    /// Each of joints 0–5 has a rotation in `joints`: [`CompiledChain::fk_trig`] sets all six
+    /// entries and need not clear them first.
+    rotates_every_joint: bool,
 }
 
 impl CompiledChain {
@@ -653,7 +656,9 @@ impl CompiledChain {
     /// `offset + q_j` with its sine and cosine in `trig` (joints without one are left
     /// unknown), for a [`PreparedChain::jacobian_with_trig`] at the same joints.
     pub fn fk_trig(&self, q: &[f64], trig: &mut JointAngleTrig) -> Pose {
-        *trig = UNKNOWN_JOINT_TRIG;
+        if !self.rotates_every_joint {
+            *trig = UNKNOWN_JOINT_TRIG;
+        }
         let mut pose = self.fixed[0];
         for (k, &(j, offset, kind)) in self.joints.iter().enumerate() {
             let angle = offset + q[j];
@@ -748,7 +753,16 @@ impl Model {
                 }
             }
         }
-        CompiledChain { fixed, joints }
+        let rotates_every_joint = (0..6).all(|j| {
+            joints
+                .iter()
+                .any(|&(jj, _, kind)| jj == j && kind.is_rotation())
+        });
+        CompiledChain {
+            fixed,
+            joints,
+            rotates_every_joint,
+        }
     }
 }
 
@@ -1195,6 +1209,13 @@ mod tests {
                     let c = m.compile(&p, end);
                     let mut trig = UNKNOWN_JOINT_TRIG;
                     assert_eq!(pose_bits(&c.fk_trig(q, &mut trig)), pose_bits(&c.fk(q)));
+                    // Every joint rotates: a table left from another pose is overwritten
+                    // whole, as a cleared one.
+                    assert!(c.rotates_every_joint);
+                    let mut stale = [(0.5, 2.0, -3.0); 6];
+                    c.fk_trig(q, &mut stale);
+                    let bits = |t: &JointAngleTrig| t.map(|(a, s, c)| [a, s, c].map(f64::to_bits));
+                    assert_eq!(bits(&stale), bits(&trig));
                     for (j, &(angle, s, cs)) in trig.iter().enumerate() {
                         assert!(angle.is_finite(), "joint {j} kept");
                         assert_eq!((s.to_bits(), cs.to_bits()), {
