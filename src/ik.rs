@@ -366,7 +366,7 @@ fn candidate_turns((lo, hi): (f64, f64), v: f64, target: f64) -> (f64, usize) {
     let b = (hi + LIMIT_MARGIN_RAD - v) / TAU;
     // `v` alone (a joint whose range is below two turns, or a value far from a wide range's
     // ends): ceil(a) = floor(b) = ±0, one value; `from + 0.0` is +0 whichever zero it is.
-    if a > -1.0 && a <= 0.0 && b >= 0.0 && b < 1.0 {
+    if a > -1.0 && a <= 0.0 && (0.0..1.0).contains(&b) {
         return (0.0, 1);
     }
     candidate_turns_by_rounding(a, b, v, target)
