@@ -41,6 +41,7 @@ pub mod ik;
 pub mod kinematics;
 pub mod limits;
 pub mod measurements;
+pub mod memory;
 pub mod model_file;
 pub mod output_guard;
 pub mod planning;

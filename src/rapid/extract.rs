@@ -97,6 +97,12 @@ fn build_with(
         // And as many names (h20c): the table never grows, which would hash every name
         // again, reading it from a source too large for the caches.
         b.names.reserve(brackets / 5);
+        // Tens of megabytes in a large module, written front to back: huge pages, a fault
+        // per 2 MiB instead of per 4 KiB (src/memory.rs).
+        crate::memory::advise_huge_pages(&b.found.robtargets);
+        crate::memory::advise_huge_pages(&b.found.decls);
+        crate::memory::advise_huge_pages(&b.lits);
+        lines.advise_huge_pages();
         // One statement at a time (or a few: what lies between two top-level
         // `;`): no token stream of the whole file is kept. Declarations are
         // read at once; the other statements (moves, assignments) are kept as
@@ -1128,6 +1134,7 @@ impl<'a> Builder<'a> {
                 kept => left.max(kept / 2),
             };
             self.deferred.reserve_exact(more);
+            crate::memory::advise_huge_pages(&self.deferred);
         }
         // Sources are at most `u32::MAX` bytes (`build_within`).
         self.deferred.push(Deferred {

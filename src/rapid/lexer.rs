@@ -582,6 +582,11 @@ impl LineIndex {
         self.starts.len()
     }
 
+    /// Asks for huge pages for the room reserved ([`crate::memory::advise_huge_pages`]).
+    pub(crate) fn advise_huge_pages(&self) {
+        crate::memory::advise_huge_pages(&self.starts);
+    }
+
     /// Returns the room reserved beyond the lines found.
     pub(crate) fn shrink_to_fit(&mut self) {
         self.starts.shrink_to_fit();

@@ -147,9 +147,25 @@ pub fn check_module(program: &Program) -> Result<(), RapidError> {
 
 /// Reads and parses a file (see [`parse`]); the path is used in messages.
 pub fn read(path: &Path) -> Result<Program, RapidError> {
-    let bytes = std::fs::read(path).map_err(|source| RapidError::Io {
+    let bytes = read_bytes(path).map_err(|source| RapidError::Io {
         path: path.to_path_buf(),
         source,
     })?;
     parse(&path.display().to_string(), bytes)
+}
+
+/// `std::fs::read` into a buffer advised to huge pages before it is filled
+/// ([`crate::memory::advise_huge_pages`]).
+fn read_bytes(path: &Path) -> std::io::Result<Vec<u8>> {
+    use std::io::Read;
+    let mut file = std::fs::File::open(path)?;
+    // The size is a hint (the file may change while it is read): one more byte, so that
+    // `read_to_end` finds the end without growing the buffer.
+    let hint = file.metadata().map_or(0, |m| m.len()).saturating_add(1);
+    let mut bytes = Vec::new();
+    // As `std::fs::read`: a size beyond memory is an I/O error, not an abort.
+    bytes.try_reserve_exact(usize::try_from(hint).unwrap_or(usize::MAX))?;
+    crate::memory::advise_huge_pages(&bytes);
+    file.read_to_end(&mut bytes)?;
+    Ok(bytes)
 }

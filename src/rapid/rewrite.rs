@@ -466,6 +466,7 @@ fn write_sorted_lists<'e>(
 ) -> Result<Vec<u8>, RapidError> {
     // Exactly the output's length when the edits are valid (each replaces its span).
     let mut out = Vec::with_capacity((src.len() + added).saturating_sub(removed));
+    crate::memory::advise_huge_pages(&out);
     let mut pos = 0;
     let mut prev: Option<Span> = None;
     for list in lists {
@@ -551,6 +552,8 @@ fn apply_sorted_on_threads(src: &[u8], pieces: Vec<&[Edit]>) -> Result<Vec<u8>, 
         return Ok(src.to_vec());
     }
     let mut out = vec![0u8; parts.iter().map(|p| p.2).sum()];
+    // Zeroed lazily (a large block is mapped on demand): advised before the pieces write it.
+    crate::memory::advise_huge_pages(&out);
     let mut slots = Vec::with_capacity(parts.len());
     let mut rest = out.as_mut_slice();
     for (&(from, to, len), piece) in parts.iter().zip(&pieces) {
