@@ -1399,7 +1399,9 @@ impl<'a> Builder<'a> {
 
     /// Reads the deferred statement `d` of `routine` from its bytes when it is a move whose
     /// arguments are plain names (`MoveL p10, v1000, z50, tool0 \WObj:=wobj0;`, spaces or
-    /// tabs between the words, optional arguments `\Name` or `\Name:=name`), with what
+    /// tabs between the words, optional arguments `\Name` or `\Name:=name`) or, where the
+    /// instruction takes a target, a robtarget literal written without trivia (`MoveL
+    /// [[350,-150,163.1],…], v200, z1, tSpindle;`, as generators write it), with what
     /// [`Builder::statement`] does with its tokens: every name counted as a reference (in
     /// order), the usage given to the target's literals and to the tool's and the work
     /// object's. Returns `false`, having changed nothing, for any other text (the tokens then
@@ -1422,8 +1424,17 @@ impl<'a> Builder<'a> {
         // word; an optional one is `\` and its name, maybe `:=` and one word.
         let mut words = [(0usize, 0usize); WORDS];
         let mut n = 0;
-        let mut positional = [0usize; WORDS];
+        /// A positional argument: a word, or a robtarget literal written without trivia.
+        #[derive(Clone, Copy)]
+        enum Arg {
+            Word(usize),
+            Literal(usize),
+        }
+        let mut positional = [Arg::Word(0); WORDS];
         let mut npos = 0;
+        // (its `[`, the byte after its `]`, its values) of each literal (a circle has two).
+        let mut literals: [Option<(usize, usize, RtValues)>; 2] = [None, None];
+        let mut nlit = 0;
         let mut optional = [(0usize, None::<usize>); WORDS];
         let mut nopt = 0;
         // What the next byte may start: 0 the instruction, 1 an argument (after `,`), 2 a
@@ -1445,17 +1456,32 @@ impl<'a> Builder<'a> {
                     state = 5;
                     continue;
                 }
+                // An inline target as generators write it (`MoveL [[350,-150,163.1],…], …`).
+                (b'[', 1) => {
+                    let Some((close, v)) = compact_robtarget(src, i) else {
+                        return false;
+                    };
+                    if nlit == literals.len() || npos == WORDS {
+                        return false;
+                    }
+                    literals[nlit] = Some((i, close, v));
+                    positional[npos] = Arg::Literal(nlit);
+                    (nlit, npos) = (nlit + 1, npos + 1);
+                    state = 2;
+                    i = close;
+                    continue;
+                }
                 (_, 0 | 1 | 3 | 5) => {
                     let Some(e) = ident_end(src, i) else {
                         return false;
                     };
-                    if n == WORDS {
+                    if n == WORDS || npos == WORDS {
                         return false;
                     }
                     words[n] = (i, e);
                     match state {
                         1 => {
-                            positional[npos] = n;
+                            positional[npos] = Arg::Word(n);
                             npos += 1;
                         }
                         3 => {
@@ -1501,6 +1527,23 @@ impl<'a> Builder<'a> {
         {
             return false;
         }
+        // A literal is read as a target where the layout has one (not a jointtarget's place):
+        // the tokens read one anywhere else, or the tool or work object written as one.
+        let tool = match layout.tool_index(npos).map(|i| positional[i]) {
+            None => None,
+            Some(Arg::Word(k)) => Some(k),
+            Some(Arg::Literal(_)) => return false,
+        };
+        let literal_elsewhere = positional[..npos].iter().enumerate().any(|(p, a)| {
+            matches!(a, Arg::Literal(_))
+                && !layout
+                    .targets
+                    .iter()
+                    .any(|&(t, r)| t == p && r != TargetRole::JointTarget)
+        });
+        if literal_elsewhere {
+            return false;
+        }
         // As `count_references`: every word, in order.
         let mut resolved = [None; WORDS];
         for (k, r) in resolved.iter_mut().enumerate().take(n) {
@@ -1511,9 +1554,6 @@ impl<'a> Builder<'a> {
         }
         // As `instruction`.
         self.conf_routine(routine);
-        let tool = layout
-            .tool_index(npos)
-            .and_then(|i| positional[..npos].get(i).copied());
         let wobj = optional[..nopt]
             .iter()
             .find(|(o, _)| text(*o).eq_ignore_ascii_case(b"wobj"))
@@ -1526,9 +1566,20 @@ impl<'a> Builder<'a> {
         let plain = self.share_context(context);
         let span = Span::new(start, end);
         for &(pos, role) in layout.targets {
-            if let Some(&k) = positional[..npos].get(pos) {
-                let usage = Usage::new(plain.clone(), role, line, span);
-                self.attach_resolved(resolved[k], text(k), &IndexRef::None, usage);
+            let usage = Usage::new(plain.clone(), role, line, span);
+            match positional[..npos].get(pos) {
+                Some(&Arg::Word(k)) => {
+                    self.attach_resolved(resolved[k], text(k), &IndexRef::None, usage);
+                }
+                Some(&Arg::Literal(j)) => {
+                    // As `inline_target` reads a plain literal from its tokens.
+                    if let Some((open, close, v)) = literals[j].take() {
+                        let span = Span::new(open, close);
+                        let i = self.push_robtarget(lines, span, v, None, None, None, None);
+                        self.found.robtargets[i].usages.push(usage);
+                    }
+                }
+                None => {}
             }
         }
         for (k, role) in [(tool, TargetRole::Tool), (wobj, TargetRole::WorkObject)] {
@@ -2966,7 +3017,14 @@ mod tests {
             "MoveL [[1,2,3],[1,0,0,0],[0,0,0,0],[9E9,9E9,9E9,9E9,9E9,9E9]]x, v, z, t;",
             "MoveL [[1,2,3],[1,0,0,0],[0,0,0,0],[9E9,9E9,9E9,9E9,9E9,9E9]] , [RT], z, t;",
             "MoveAbsJ [[0,0,0,0,30,0],[9E9,9E9,9E9,9E9,9E9,9E9]], v, z, t;",
-            // Moves of names only (`plain_move`), and near misses the tokens must read.
+            // Moves of names only or with inline targets (`plain_move`), and near misses the
+            // tokens must read.
+            "MoveC [[1,2,3],[1,0,0,0],[0,0,0,0],[9E9,9E9,9E9,9E9,9E9,9E9]],RT, v, z, t;",
+            "MoveL p, [[1,2,3],[1,0,0,0],[0,0,0,0],[9E9,9E9,9E9,9E9,9E9,9E9]], z, t;",
+            "MoveL p, v, z, [[1,2,3],[1,0,0,0],[0,0,0,0],[9E9,9E9,9E9,9E9,9E9,9E9]];",
+            "MoveAbsJ [[1,2,3],[1,0,0,0],[0,0,0,0],[9E9,9E9,9E9,9E9,9E9,9E9]], v, z, t;",
+            "MoveL [[1,2,3],[1,0,0,0],[0,0,0,0],[9E9,9E9,9E9,9E9,9E9,9E9]] \\Conc, v, z, t \\WObj:=w;",
+            "MoveJ [[1,2,3],[1,0,0,0],[0,0,0,0],[9E9,9E9,9E9,9E9,9E9]], v, z, t;",
             "MoveJ \\Conc, p, v1000, z10, t\\WObj:=w;",
             "movel P, V, Z, T \\WObj := W\\TLoad:=q ;",
             "MoveC p, q, v, z, t;",
@@ -3086,9 +3144,10 @@ mod tests {
         src += "  ENDPROC\r\nENDMODULE\r\n";
         let (fast, tokens, n) = both_ways("cam.mod", src.as_bytes());
         assert_eq!(fast, tokens);
-        // 198 of them: the first is read with the tokens of `PROC main()` (no `;` ends a
-        // routine's head), and so is the one with a space.
-        assert_eq!(n, 198);
+        // 198 of them kept: the first is read with the tokens of `PROC main()` (no `;` ends
+        // a routine's head), and so is the one with a space; then 199 read again from their
+        // bytes (`plain_move`: all but the one with a space).
+        assert_eq!(n, 198 + 199);
         let (p, errors) = build("cam.mod", src.into_bytes());
         assert!(errors.is_empty());
         assert_eq!(p.robtargets().len(), 200);
