@@ -3180,6 +3180,50 @@ mod tests {
     }
 
     #[test]
+    fn mutated_moves_read_alike_from_their_bytes_and_their_tokens() {
+        // Moves near the shapes `plain_move` reads, each byte of a template replaced, dropped
+        // or doubled at random (brackets, separators, `\\`, `:=`, comments, Latin-1): read
+        // from their bytes or by the tokens, the programs and the problems are the same.
+        let rt = "[[1,2,3],[1,0,0,0],[0,0,0,0],[9E9,9E9,9E9,9E9,9E9,9E9]]";
+        let head = format!(
+            "MODULE m\r\nCONST robtarget p := {rt};\r\nCONST robtarget q := {rt};\r\nPERS tooldata t := [TRUE,[[0,0,100],[1,0,0,0]],[1,[0,0,1],[1,0,0,0],0,0,0]];\r\nPERS wobjdata w := [FALSE,TRUE,\"\",[[0,0,0],[1,0,0,0]],[[0,0,0],[1,0,0,0]]];\r\nPROC main()\r\nMoveL p, v, z, t;\r\n"
+        );
+        let templates = [
+            "MoveL p, v1000, z10, t\\WObj:=w;".to_string(),
+            "MoveJ \\Conc, q, v, fine, t \\WObj:=w \\TLoad:=t;".to_string(),
+            format!("MoveL {rt}, v200, z1, t\\WObj:=w;"),
+            format!("MoveC {rt},q, v, z, t;"),
+            "MoveL p, v, z, t \\ID:=i;".to_string(),
+        ];
+        let alphabet = b"pqtwvz0[],;\\:= \t.!\r\nE-9\xe9";
+        let tail = b"\r\nMoveL q, v, z, t;\r\nENDPROC\r\nENDMODULE\r\n";
+        let (_, _, without) = both_ways("m.mod", &[head.as_bytes(), &tail[2..]].concat());
+        let mut next = super::super::xorshift(0xd1b5_4a32_d192_ed03);
+        // Statements kept or read from their bytes beyond those of the module without one.
+        let mut from_bytes = 0;
+        for _ in 0..4000 {
+            let template = templates[(next() % templates.len() as u64) as usize].as_bytes();
+            let mut stmt = Vec::with_capacity(template.len() + 4);
+            for &b in template {
+                match next() % 40 {
+                    0 => {}
+                    1 => stmt.extend([b, b]),
+                    2 => stmt.push(alphabet[(next() % alphabet.len() as u64) as usize]),
+                    _ => stmt.push(b),
+                }
+            }
+            let mut src = head.clone().into_bytes();
+            src.extend_from_slice(&stmt);
+            src.extend_from_slice(tail);
+            let (fast, tokens, n) = both_ways("mutated.mod", &src);
+            assert!(fast == tokens, "{}", String::from_utf8_lossy(&stmt));
+            from_bytes += n.saturating_sub(without);
+        }
+        // Most mutations leave a move the bytes read (a kept move counts twice).
+        assert!(from_bytes > 2000, "{from_bytes}");
+    }
+
+    #[test]
     fn number_spans_read_again_are_the_aggregate_walks_on_the_corpus() {
         let Some(sources) = corpus_sources() else {
             return;
