@@ -1333,11 +1333,9 @@ impl<'a> Builder<'a> {
         let routines = std::mem::take(&mut self.routines);
         let mut s = Stream::empty(src);
         for d in &deferred {
-            if self.name_cache_on {
-                let routine = routines.get(d.routine as usize).cloned();
-                if self.plain_move(src, d, &routine, lines) {
-                    continue;
-                }
+            let routine = routines.get(d.routine as usize).cloned();
+            if self.name_cache_on && self.plain_move(src, d, &routine, lines) {
+                continue;
             }
             s.clear();
             let end = d.end as usize;
@@ -1375,7 +1373,7 @@ impl<'a> Builder<'a> {
             let st = Stmt {
                 start: 0,
                 end: stmt_end,
-                routine: routines.get(d.routine as usize).cloned(),
+                routine,
             };
             self.statement(&s, &st, d.after_dot, lines);
         }
@@ -1513,8 +1511,9 @@ impl<'a> Builder<'a> {
         let Some(layout) = instructions::layout(name) else {
             return false;
         };
-        // A search writes its point (a change to record); a displacement and `ConfL`/`ConfJ`
-        // set a state: the tokens read those.
+        // A search writes its point (a change to record) and a displacement (`PDispOn`) sets
+        // a state: the tokens read those. (`ConfL`/`ConfJ`, the other switches
+        // `track_conf_switch` reads, have no layout.)
         if layout
             .targets
             .iter()
@@ -1522,8 +1521,6 @@ impl<'a> Builder<'a> {
             || instructions::DISPLACEMENTS
                 .iter()
                 .any(|d| name.eq_ignore_ascii_case(d.as_bytes()))
-            || name.eq_ignore_ascii_case(b"ConfL")
-            || name.eq_ignore_ascii_case(b"ConfJ")
         {
             return false;
         }
@@ -1566,17 +1563,17 @@ impl<'a> Builder<'a> {
         let plain = self.share_context(context);
         let span = Span::new(start, end);
         for &(pos, role) in layout.targets {
-            let usage = Usage::new(plain.clone(), role, line, span);
+            let usage = || Usage::new(plain.clone(), role, line, span);
             match positional[..npos].get(pos) {
                 Some(&Arg::Word(k)) => {
-                    self.attach_resolved(resolved[k], text(k), &IndexRef::None, usage);
+                    self.attach_resolved(resolved[k], text(k), &IndexRef::None, usage());
                 }
                 Some(&Arg::Literal(j)) => {
                     // As `inline_target` reads a plain literal from its tokens.
                     if let Some((open, close, v)) = literals[j].take() {
                         let span = Span::new(open, close);
                         let i = self.push_robtarget(lines, span, v, None, None, None, None);
-                        self.found.robtargets[i].usages.push(usage);
+                        self.found.robtargets[i].usages.push(usage());
                     }
                 }
                 None => {}
@@ -1923,21 +1920,7 @@ impl<'a> Builder<'a> {
         if let Some(known) = self.statement_names.get(name_at) {
             return known;
         }
-        self.resolve_in(s.text(name_at), routine)
-    }
-
-    /// The declaration `name` resolves to from `routine` by the name table: the routine's
-    /// own, else the module's.
-    fn resolve_in(&self, name: &[u8], routine: &Option<std::rc::Rc<str>>) -> Option<usize> {
-        let candidates = self.names.get(name);
-        let local = candidates.clone().find(|&d| {
-            matches!((&self.found.decls[d].routine, routine), (Some(a), Some(b)) if a.eq_ignore_ascii_case(b.as_ref()))
-        });
-        local.or_else(|| {
-            candidates
-                .clone()
-                .find(|&d| self.found.decls[d].routine.is_none())
-        })
+        self.resolve_name(s.text(name_at), routine.as_deref())
     }
 
     /// [`Builder::resolve`] answered from [`Builder::name_cache`] when the same name was
@@ -1950,7 +1933,7 @@ impl<'a> Builder<'a> {
     ) -> Option<usize> {
         // A small name table lives in the processor's caches: the cache would only add work.
         if !self.name_cache_on || self.found.decls.len() < NAME_CACHE_FROM {
-            return self.resolve_in(name, routine);
+            return self.resolve_name(name, routine.as_deref());
         }
         let r = routine
             .as_ref()
@@ -1967,7 +1950,7 @@ impl<'a> Builder<'a> {
         }
         let d = match self.resolve_predicted(name, routine) {
             Some(known) => known,
-            None => self.resolve_in(name, routine),
+            None => self.resolve_name(name, routine.as_deref()),
         };
         if let Some(d) = d {
             self.predicted = d + 1;
